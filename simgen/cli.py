@@ -1,0 +1,98 @@
+"""Command line: ``simgen generate | preview | info``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from simgen.config import ConfigError
+
+
+def _generate(args) -> int:
+    from simgen.generate import generate_dataset
+    from simgen.recipe import load_recipe, validate_recipe
+
+    recipe = load_recipe(args.scene)
+    if args.depth_model:
+        recipe = validate_recipe(
+            dataclasses.replace(recipe, sensor=dataclasses.replace(recipe.sensor, depth_model=args.depth_model)),
+            "--depth-model",
+        )
+    summary = generate_dataset(
+        recipe, args.out, args.num_scenes, args.seed, workers=args.workers, resume=args.resume, cache_dir=args.cache_dir
+    )
+    print(summary.text())
+    if args.previews:
+        from simgen.dataset.layout import preview_path
+        from simgen.dataset.observation_reader import ObservationReader
+        from simgen.preview import draw_scene_preview
+
+        reader = ObservationReader(args.out)
+        for i in reader.indices[: args.previews]:
+            print(f"preview: {draw_scene_preview(reader, i, preview_path(args.out, i))}")
+    return 0
+
+
+def _preview(args) -> int:
+    from simgen.dataset.layout import preview_path
+    from simgen.dataset.observation_reader import ObservationReader
+    from simgen.preview import draw_scene_preview
+
+    reader = ObservationReader(args.dir)
+    indices = args.scenes if args.scenes else reader.indices[: args.first]
+    for i in indices:
+        path = Path(args.out) / f"scene_{i:06d}.png" if args.out else preview_path(args.dir, i)
+        print(draw_scene_preview(reader, i, path, view=args.view))
+    return 0
+
+
+def _info(args) -> int:
+    from simgen.info import dataset_info
+
+    print(dataset_info(args.dir))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="simgen", description="Cluttered tabletop depth scenes -> unlabeled partial clouds.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate", help="generate a dataset")
+    g.add_argument("--scene", required=True, help="recipe YAML, e.g. scenes/tabletop.yaml")
+    g.add_argument("--num-scenes", type=int, required=True)
+    g.add_argument("--out", required=True, help="output folder (new or empty, or an interrupted run with --resume)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--workers", type=int, default=1, help="worker processes")
+    g.add_argument("--resume", action="store_true", help="complete an interrupted run in --out")
+    g.add_argument("--depth-model", choices=["clean", "kinect"], help="override the recipe's sensor.depth_model")
+    g.add_argument("--cache-dir", help="collision-shape cache (default $SIMGEN_CACHE or ~/.cache/simgen)")
+    g.add_argument("--previews", type=int, default=0, metavar="N", help="also draw previews of the first N scenes")
+    g.set_defaults(func=_generate)
+
+    p = sub.add_parser("preview", help="draw PNG previews of scenes")
+    p.add_argument("dir")
+    p.add_argument("--scenes", type=int, nargs="*", help="scene indices (default: the first --first)")
+    p.add_argument("--first", type=int, default=4)
+    p.add_argument("--view", type=int, default=0)
+    p.add_argument("--out", help="folder for the PNGs (default DIR/previews)")
+    p.set_defaults(func=_preview)
+
+    i = sub.add_parser("info", help="summarise a dataset")
+    i.add_argument("dir")
+    i.set_defaults(func=_info)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, FileNotFoundError, ValueError, RuntimeError, KeyError) as exc:
+        print(f"simgen {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""Collision geometry for physics: convex hull for convex assets, V-HACD decomposition otherwise.
+
+Decompositions are computed once per mesh and cached on disk, keyed by a hash of the NOCS
+mesh and of the decomposition settings, in ``cache_dir`` (default ``$SIMGEN_CACHE`` or
+``~/.cache/simgen``). The files hold NOCS-frame geometry; physics scales them by the asset's
+metric scale.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from simgen.assets.base import Asset
+
+#: An asset counts as convex when its volume fills this fraction of its convex hull.
+CONVEX_VOLUME_RATIO = 0.97
+VHACD_SETTINGS = {"resolution": 100000, "concavity": 0.0015, "maxNumVerticesPerCH": 32, "minVolumePerCH": 0.0001}
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("SIMGEN_CACHE", Path.home() / ".cache" / "simgen"))
+
+
+def mesh_digest(mesh: trimesh.Trimesh) -> str:
+    """Content hash of a mesh's geometry (vertices rounded to float32, faces)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float32).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    h.update(repr(sorted(VHACD_SETTINGS.items())).encode())
+    return h.hexdigest()[:24]
+
+
+def is_convex_enough(mesh: trimesh.Trimesh) -> bool:
+    return float(mesh.volume) >= CONVEX_VOLUME_RATIO * float(mesh.convex_hull.volume)
+
+
+@contextlib.contextmanager
+def _silenced_stdout():
+    """V-HACD prints its progress from C to file descriptor 1; send it to /dev/null."""
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def collision_mesh_path(asset: Asset, cache_dir: Path | None = None) -> Path:
+    """Path of the cached collision OBJ of ``asset`` (NOCS frame), computing it if missing.
+
+    Convex assets get their convex hull (one part); concave ones a V-HACD decomposition (one
+    OBJ object per convex part, which PyBullet loads as a compound of convex hulls). Writes are
+    atomic, so concurrent workers never read a partial file.
+    """
+    import pybullet
+
+    cache_dir = Path(cache_dir or default_cache_dir()) / "collision"
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    path = cache_dir / f"{mesh_digest(asset.mesh)}.obj"
+    if path.exists():
+        return path
+    with tempfile.TemporaryDirectory(dir=cache_dir) as tmp:
+        tmp_out = Path(tmp) / "out.obj"
+        if is_convex_enough(asset.mesh):
+            asset.mesh.convex_hull.export(tmp_out)
+        else:
+            src = Path(tmp) / "in.obj"
+            asset.mesh.export(src)
+            with _silenced_stdout():
+                pybullet.vhacd(str(src), str(tmp_out), str(Path(tmp) / "log.txt"), **VHACD_SETTINGS)
+            if not tmp_out.exists() or tmp_out.stat().st_size == 0:
+                raise RuntimeError(f"V-HACD produced no decomposition for asset {asset.asset_id} ({asset.source})")
+        os.replace(tmp_out, path)
+    return path

@@ -1,0 +1,1 @@
+"""Dataset on disk: layout, deterministic atomic writes, manifest, and the two readers."""

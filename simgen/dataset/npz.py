@@ -1,0 +1,50 @@
+"""Byte-reproducible ``.npz`` files written atomically.
+
+``numpy.savez`` stamps each member with the current time, so identical arrays give different
+bytes; here every member gets a fixed timestamp, so the same arrays always give the same file
+(and checksum). Strings are stored as fixed-width unicode arrays: no pickle is ever needed.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+_FIXED_TIME = (1980, 1, 1, 0, 0, 0)
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: int = 1) -> None:
+    """Write ``arrays`` to ``path`` atomically (temporary file in the same folder, then rename).
+
+    Keys may contain '/' to group members. ``compress`` is the zlib level (0 = stored).
+    """
+    path = Path(path)
+    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    try:
+        with zipfile.ZipFile(tmp, "w", compression=method, compresslevel=compress or None) as zf:
+            for key in sorted(arrays):
+                arr = np.asarray(arrays[key])
+                if arr.dtype == object:
+                    raise TypeError(f"{path.name}: member {key!r} has dtype object; store strings as str arrays")
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
+                info = zipfile.ZipInfo(f"{key}.npy", date_time=_FIXED_TIME)
+                info.compress_type = method
+                zf.writestr(info, buf.getvalue())
+            zf.fp.flush()
+            os.fsync(zf.fp.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def read_npz(path: Path) -> dict[str, np.ndarray]:
+    """All members of an ``.npz`` as a dict (pickle disabled)."""
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}

@@ -1,0 +1,77 @@
+"""Per-instance observations cut out of a view: what a trainer is allowed to read.
+
+From a (noisy) depth image and a (noisy) instance mask: for each instance with at least
+``min_visible_pixels`` valid pixels, a partial point cloud of ``points_per_instance`` points
+drawn from its visible pixels (with replacement only when there are fewer pixels than points),
+in the OpenCV camera frame (metres), with normals estimated from the depth points (unit, facing
+the camera) and the visible pixel count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import open3d as o3d
+
+from simgen.camera import backproject
+
+
+@dataclasses.dataclass
+class InstanceObservation:
+    """One visible instance in one view (camera frame, metres)."""
+
+    instance_id: int
+    category: str
+    points: np.ndarray  # (N0, 3) float32
+    normals: np.ndarray  # (N0, 3) float32, unit, pointing toward the camera
+    visible_pixels: int
+    bbox_2d: np.ndarray  # (4,) int32: u_min, v_min, u_max, v_max of the mask
+
+
+def estimate_normals(points: np.ndarray, neighbours: int = 16) -> np.ndarray:
+    """(N, 3) float32 unit normals of camera-frame points, oriented toward the camera origin."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=min(neighbours, len(points))))
+    normals = np.asarray(cloud.normals, dtype=np.float32)
+    flip = np.einsum("ij,ij->i", normals, points) > 0  # must face the viewer at the origin
+    normals[flip] *= -1
+    return normals
+
+
+def extract_instances(
+    depth: np.ndarray,
+    instance_ids: np.ndarray,
+    K: np.ndarray,
+    categories: dict[int, str],
+    points_per_instance: int,
+    min_visible_pixels: int,
+    rng: np.random.Generator,
+) -> list[InstanceObservation]:
+    """Observations of every sufficiently visible instance, in increasing instance id.
+
+    Args:
+        depth: (H, W) float32 z-depth, metres, 0 = no return.
+        instance_ids: (H, W) int32 mask image (0 = background).
+        K: (3, 3) intrinsics.
+        categories: instance id -> category of the instances in the scene.
+    """
+    valid = depth > 0
+    out = []
+    for inst in sorted(categories):
+        rows, cols = np.nonzero((instance_ids == inst) & valid)
+        if len(rows) < min_visible_pixels:
+            continue
+        pick = rng.choice(len(rows), size=points_per_instance, replace=len(rows) < points_per_instance)
+        points = backproject(depth, K, rows[pick], cols[pick])
+        out.append(
+            InstanceObservation(
+                instance_id=int(inst),
+                category=categories[inst],
+                points=points,
+                normals=estimate_normals(points),
+                visible_pixels=int(len(rows)),
+                bbox_2d=np.array([cols.min(), rows.min(), cols.max(), rows.max()], dtype=np.int32),
+            )
+        )
+    return out

@@ -1,0 +1,173 @@
+"""PyBullet adapter: drop a scene's objects on the table, settle them, check the result.
+
+One ``PhysicsWorld`` per worker process keeps its DIRECT-mode client, the table and the
+collision shapes of the assets it has seen, and removes the bodies after each scene. It reads
+and writes poses of the *mesh* frame: PyBullet reports a body's centre-of-mass (inertial) frame,
+which is converted here, in one place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pybullet
+from pybullet_utils import bullet_client
+
+from simgen.assets.base import Asset
+from simgen.collision import collision_mesh_path
+from simgen.recipe import PhysicsConfig, TableConfig
+from simgen.scene import SceneObject
+from simgen.transforms import from_pos_quat, invert, make_transform, to_pos_quat
+
+#: Reasons a settled scene is rejected (keys of the generation summary).
+REJECT_PENETRATION = "interpenetration"
+REJECT_OFF_TABLE = "left_table"
+REJECT_NOT_SETTLED = "not_settled"
+
+
+@dataclasses.dataclass(frozen=True)
+class _BodyModel:
+    collision_shape: int
+    mass: float
+    #: Inertial (centre-of-mass, principal-axes) frame in the mesh frame, metres.
+    inertial_in_mesh: np.ndarray
+    principal_inertia: np.ndarray
+
+
+@dataclasses.dataclass
+class SettleResult:
+    """Outcome of one drop: settled mesh-frame poses and, if rejected, why."""
+
+    poses: list[np.ndarray]
+    steps: int
+    rejection: str | None
+    max_penetration: float
+
+
+class PhysicsWorld:
+    """A PyBullet DIRECT world with a table whose top is the plane z = 0."""
+
+    def __init__(self, table: TableConfig, config: PhysicsConfig, cache_dir: Path | None = None):
+        self.table = table
+        self.config = config
+        self.cache_dir = cache_dir
+        self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        self.client.setGravity(0, 0, -9.81)
+        self.client.setTimeStep(config.time_step)
+        half = [table.size_x / 2, table.size_y / 2, table.thickness / 2]
+        shape = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
+        self.table_body = self.client.createMultiBody(0, shape, basePosition=[0, 0, -table.thickness / 2])
+        self.client.changeDynamics(self.table_body, -1, lateralFriction=config.lateral_friction)
+        self._models: dict[str, _BodyModel] = {}
+
+    def close(self) -> None:
+        self.client.disconnect()
+
+    def _model(self, asset: Asset) -> _BodyModel:
+        model = self._models.get(asset.asset_id)
+        if model is None:
+            s = asset.metric_scale
+            path = collision_mesh_path(asset, self.cache_dir)
+            shape = self.client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path), meshScale=[s, s, s])
+            metric = asset.mesh.copy()
+            metric.apply_scale(s)
+            metric.density = self.config.density
+            axes = np.array(metric.principal_inertia_vectors, dtype=float).T  # columns: principal axes
+            if np.linalg.det(axes) < 0:
+                axes[:, 2] *= -1
+            model = _BodyModel(
+                collision_shape=shape,
+                mass=float(metric.mass),
+                inertial_in_mesh=make_transform(axes, metric.center_mass),
+                principal_inertia=np.asarray(metric.principal_inertia_components, float),
+            )
+            self._models[asset.asset_id] = model
+        return model
+
+    def add_body(self, asset: Asset, nocs_to_world: np.ndarray) -> int:
+        """Create a body whose mesh frame is at ``nocs_to_world``; returns the body id."""
+        model = self._model(asset)
+        pos, quat = to_pos_quat(nocs_to_world)
+        ipos, iquat = to_pos_quat(model.inertial_in_mesh)
+        body = self.client.createMultiBody(
+            baseMass=model.mass,
+            baseCollisionShapeIndex=model.collision_shape,
+            basePosition=pos,
+            baseOrientation=quat,
+            baseInertialFramePosition=ipos,
+            baseInertialFrameOrientation=iquat,
+        )
+        self.client.changeDynamics(
+            body, -1, lateralFriction=self.config.lateral_friction, localInertiaDiagonal=model.principal_inertia.tolist()
+        )
+        return body
+
+    def mesh_pose(self, body: int, asset: Asset) -> np.ndarray:
+        """Mesh-frame (NOCS-to-world) pose of a body; PyBullet reports the inertial frame."""
+        pos, quat = self.client.getBasePositionAndOrientation(body)
+        world_from_inertial = from_pos_quat(pos, quat)
+        return world_from_inertial @ invert(self._models[asset.asset_id].inertial_in_mesh)
+
+    def settle(self, objects: list[SceneObject]) -> SettleResult:
+        """Drop ``objects`` from their current poses, simulate until at rest, then check.
+
+        The objects' ``nocs_to_world`` are not modified; the settled poses are returned.
+        A scene is rejected (``SettleResult.rejection``) when it did not come to rest within
+        ``max_steps``, an object left the table, or two bodies interpenetrate by more than
+        ``max_penetration`` metres.
+        """
+        c, cfg = self.client, self.config
+        bodies = [self.add_body(o.asset, o.nocs_to_world) for o in objects]
+        try:
+            calm_steps, step = 0, 0
+            check_every = 4
+            while step < cfg.max_steps:
+                for _ in range(check_every):
+                    c.stepSimulation()
+                step += check_every
+                if self._all_slow(bodies):
+                    calm_steps += check_every
+                    if calm_steps >= cfg.settle_window:
+                        break
+                else:
+                    calm_steps = 0
+            poses = [self.mesh_pose(b, o.asset) for b, o in zip(bodies, objects)]
+            penetration = self._max_penetration(bodies)
+            rejection = None
+            if calm_steps < cfg.settle_window:
+                rejection = REJECT_NOT_SETTLED
+            elif any(self._off_table(o, p) for o, p in zip(objects, poses)):
+                rejection = REJECT_OFF_TABLE
+            elif penetration > cfg.max_penetration:
+                rejection = REJECT_PENETRATION
+            return SettleResult(poses, step, rejection, penetration)
+        finally:
+            for b in bodies:
+                c.removeBody(b)
+
+    def _all_slow(self, bodies: list[int]) -> bool:
+        for b in bodies:
+            lin, ang = self.client.getBaseVelocity(b)
+            if np.linalg.norm(lin) > self.config.linear_velocity_threshold:
+                return False
+            if np.linalg.norm(ang) > self.config.angular_velocity_threshold:
+                return False
+        return True
+
+    def _max_penetration(self, bodies: list[int]) -> float:
+        """Largest penetration depth (m, >= 0) over all pairs, table included."""
+        self.client.performCollisionDetection()
+        worst = 0.0
+        for contact in self.client.getContactPoints():
+            a, b, distance = contact[1], contact[2], contact[8]
+            if a != b and (a in bodies or b in bodies):
+                worst = max(worst, -distance)
+        return worst
+
+    def _off_table(self, obj: SceneObject, pose: np.ndarray) -> bool:
+        obj_moved = SceneObject(obj.instance_id, obj.asset, pose)
+        v = obj_moved.metric_vertices_world()
+        cx, cy = v[:, :2].mean(axis=0)
+        return v[:, 2].min() < -0.01 or abs(cx) > self.table.size_x / 2 or abs(cy) > self.table.size_y / 2

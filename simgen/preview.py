@@ -1,0 +1,71 @@
+"""Pictures of a generated scene: depth, instance masks and partial clouds by category (PNG)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from simgen import CATEGORIES  # noqa: E402
+from simgen.dataset.observation_reader import ObservationReader  # noqa: E402
+
+CATEGORY_COLOURS = dict(zip(CATEGORIES, plt.get_cmap("tab10").colors[: len(CATEGORIES)]))
+
+
+def _instance_colours(mask: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float RGB: background dark grey, each instance its own colour."""
+    palette = np.asarray(plt.get_cmap("tab20").colors)
+    rgb = np.full(mask.shape + (3,), 0.15)
+    for i in np.unique(mask):
+        if i:
+            rgb[mask == i] = palette[(i - 1) % len(palette)]
+    return rgb
+
+
+def draw_scene_preview(reader: ObservationReader, index: int, path: Path, view: int = 0) -> Path:
+    """Write a PNG of one view of scene ``index``: depth, instance masks, partial clouds."""
+    obs = reader.scene(index).views[view]
+    fig = plt.figure(figsize=(15, 4.6), dpi=90)
+    ax = fig.add_subplot(1, 3, 1)
+    depth = np.where(obs.depth > 0, obs.depth, np.nan)
+    im = ax.imshow(depth, cmap="viridis")
+    fig.colorbar(im, ax=ax, fraction=0.035, label="z-depth (m)")
+    ax.set_title(f"scene {index} view {view}: depth (white = no return)")
+    ax.axis("off")
+
+    ax = fig.add_subplot(1, 3, 2)
+    ax.imshow(_instance_colours(obs.instance_mask))
+    for k, iid in enumerate(obs.instance_ids):
+        u0, v0, u1, v1 = obs.bbox_2d[k]
+        ax.text((u0 + u1) / 2, (v0 + v1) / 2, f"{iid}:{obs.categories[k]}", color="white", fontsize=7, ha="center",
+                bbox=dict(facecolor="black", alpha=0.5, pad=1, lw=0))
+    ax.set_title(f"observed instance masks ({len(obs.instance_ids)} instances)")
+    ax.axis("off")
+
+    ax = fig.add_subplot(1, 3, 3, projection="3d")
+    for k, cat in enumerate(obs.categories):
+        p = obs.points[k]
+        ax.scatter(p[:, 0], p[:, 2], -p[:, 1], s=0.6, color=CATEGORY_COLOURS[str(cat)],
+                   label=str(cat) if str(cat) not in [str(c) for c in obs.categories[:k]] else None)
+    if len(obs.categories):
+        allp = obs.points.reshape(-1, 3)
+        centre, half = allp.mean(0), (allp.max(0) - allp.min(0)).max() / 2 + 1e-3
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[2] - half, centre[2] + half)
+        ax.set_zlim(-centre[1] - half, -centre[1] + half)
+        ax.legend(loc="upper left", fontsize=7, markerscale=8)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    ax.set_zlabel("-y (m)")
+    ax.view_init(elev=20, azim=-70)
+    ax.set_title("partial clouds (camera frame) by category")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,227 @@
+"""Scene recipes: the typed, validated content of ``scenes/*.yaml``.
+
+A recipe says what goes on the table (how many objects of which categories, from which asset
+source), how they are placed (scatter, packed, pile), how physics settles them, where the
+cameras are, which sensor model corrupts depth, and how observations are cut out. Angles are
+given in degrees in YAML (``*_deg`` keys) and converted to radians here; everything else is SI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Optional
+
+from simgen import CATEGORIES
+from simgen.config import ConfigError, check_range, load_dataclass, load_yaml_mapping
+
+PLACEMENT_MODES = ("scatter", "packed", "pile")
+DEPTH_MODELS = ("clean", "kinect")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectsConfig:
+    """How many objects of which categories each scene holds."""
+
+    count: tuple[int, int] = (3, 8)
+    categories: tuple[str, ...] = CATEGORIES
+    #: Relative draw weights per category (missing categories weigh 1).
+    category_weights: Optional[dict[str, float]] = None
+
+
+@dataclasses.dataclass(frozen=True)
+class AssetsConfig:
+    """Where instance meshes come from.
+
+    ``source: procedural`` draws ``instances_per_category`` shapes per category from the parametric
+    families once per dataset (the dataset seed fixes them); ``source: folder`` loads
+    ``<user_mesh_root>/<category>/*.obj|ply|glb|stl``.
+    """
+
+    source: str = "procedural"
+    instances_per_category: int = 16
+    user_mesh_root: Optional[str] = None
+    #: Skip (with a warning, counted) user meshes that fail validation instead of stopping.
+    lenient: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class TableConfig:
+    """A box table whose top surface is the world plane z = 0."""
+
+    size_x: float = 1.2
+    size_y: float = 0.9
+    thickness: float = 0.05
+    #: The floor below the table (rendered only, so the camera sees a room, not the void).
+    floor_depth: float = 0.75
+
+
+@dataclasses.dataclass(frozen=True)
+class PlacementConfig:
+    """How objects are put on the table before physics.
+
+    scatter: upright (``upright``) or random orientation, random yaw, non-overlapping in ``region``,
+    dropped from ``drop_height``. packed: upright, random yaw, tightly side by side. pile: random
+    orientations, stacked in a column over a small region and dropped from height.
+    """
+
+    mode: str = "scatter"
+    #: Half extents (x, y) in metres of the area object centres are drawn from.
+    region_half_extents: tuple[float, float] = (0.3, 0.22)
+    drop_height: tuple[float, float] = (0.005, 0.03)
+    upright: bool = True
+    #: Gap in metres between the bounding circles of neighbours at placement.
+    min_gap: float = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """PyBullet settling and the acceptance checks of a settled scene."""
+
+    time_step: float = 1.0 / 240.0
+    max_steps: int = 2400
+    #: All bodies must stay below these speeds for ``settle_window`` consecutive steps.
+    linear_velocity_threshold: float = 0.005
+    angular_velocity_threshold: float = 0.05
+    settle_window: int = 24
+    max_penetration: float = 0.001
+    max_attempts: int = 20
+    #: Kilograms per cubic metre of the closed mesh volume (light: most of these objects are hollow).
+    density: float = 300.0
+    lateral_friction: float = 0.7
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """Intrinsics and the ranges camera poses are drawn from (one draw per view)."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 591.0125
+    fy: float = 590.16775
+    cx: float = 322.525
+    cy: float = 244.11084
+    views: int = 1
+    distance: tuple[float, float] = (0.6, 1.0)
+    elevation_deg: tuple[float, float] = (30.0, 70.0)
+    azimuth_deg: tuple[float, float] = (0.0, 360.0)
+    look_at_jitter: float = 0.05
+    znear: float = 0.05
+    zfar: float = 5.0
+
+    @property
+    def elevation(self) -> tuple[float, float]:
+        return (math.radians(self.elevation_deg[0]), math.radians(self.elevation_deg[1]))
+
+    @property
+    def azimuth(self) -> tuple[float, float]:
+        return (math.radians(self.azimuth_deg[0]), math.radians(self.azimuth_deg[1]))
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorConfig:
+    """Depth and mask corruption (see simgen.sensors for the models)."""
+
+    depth_model: str = "clean"
+    #: kinect model: shape k of the multiplicative gamma noise (mean 1, variance 1/k).
+    gamma_shape: float = 1000.0
+    #: kinect model: std (m) and correlation length (pixels) of the correlated Gaussian field.
+    correlated_noise_std: float = 0.002
+    correlated_noise_cells: int = 16
+    #: kinect model: pixels next to a depth jump above this (m) lose their return with ``edge_dropout``.
+    discontinuity_threshold: float = 0.02
+    edge_dropout: float = 0.8
+    random_dropout: float = 0.005
+    #: Mask noise imitating a detector: per-instance erosion/dilation by up to this many pixels.
+    mask_noise_max_pixels: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationConfig:
+    """What is cut out per visible instance, and what ground truth keeps."""
+
+    points_per_instance: int = 1024
+    min_visible_pixels: int = 150
+    #: Points of the complete canonical shape written to ground truth for Chamfer evaluation.
+    gt_dense_points: int = 4096
+    #: A mug's handle counts as visible in a view when at least this many of its pixels are.
+    handle_visible_pixels: int = 20
+    prior_points: int = 2048
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    name: str = "tabletop"
+    description: str = ""
+    objects: ObjectsConfig = ObjectsConfig()
+    assets: AssetsConfig = AssetsConfig()
+    table: TableConfig = TableConfig()
+    placement: PlacementConfig = PlacementConfig()
+    physics: PhysicsConfig = PhysicsConfig()
+    camera: CameraConfig = CameraConfig()
+    sensor: SensorConfig = SensorConfig()
+    observation: ObservationConfig = ObservationConfig()
+
+
+def validate_recipe(recipe: Recipe, where: str) -> Recipe:
+    """Check values that types alone cannot; raise ConfigError naming the key."""
+    o = recipe.objects
+    check_range(f"{where}: objects.count", o.count, lo=1, hi=64)
+    if not o.categories:
+        raise ConfigError(f"{where}: objects.categories is empty")
+    for c in o.categories:
+        if c not in CATEGORIES:
+            raise ConfigError(f"{where}: objects.categories: unknown category {c!r}; known: {', '.join(CATEGORIES)}")
+    for c, w in (o.category_weights or {}).items():
+        if c not in o.categories:
+            raise ConfigError(f"{where}: objects.category_weights: {c!r} is not in objects.categories")
+        if w < 0:
+            raise ConfigError(f"{where}: objects.category_weights.{c}: weight must be >= 0, got {w}")
+    a = recipe.assets
+    if a.source not in ("procedural", "folder"):
+        raise ConfigError(f"{where}: assets.source: unknown source {a.source!r}; accepted: procedural, folder")
+    if a.source == "folder" and not a.user_mesh_root:
+        raise ConfigError(f"{where}: assets.user_mesh_root is required when assets.source is 'folder'")
+    if a.instances_per_category < 1:
+        raise ConfigError(f"{where}: assets.instances_per_category must be >= 1, got {a.instances_per_category}")
+    p = recipe.placement
+    if p.mode not in PLACEMENT_MODES:
+        raise ConfigError(f"{where}: placement.mode: unknown mode {p.mode!r}; accepted: {', '.join(PLACEMENT_MODES)}")
+    check_range(f"{where}: placement.drop_height", p.drop_height, lo=0.0, hi=2.0)
+    t = recipe.table
+    for key, lim in (("region_half_extents[0]", t.size_x / 2), ("region_half_extents[1]", t.size_y / 2)):
+        idx = int(key[-2])
+        if not 0 < p.region_half_extents[idx] <= lim:
+            raise ConfigError(f"{where}: placement.{key} = {p.region_half_extents[idx]} must be in (0, {lim}] (half the table)")
+    ph = recipe.physics
+    if ph.time_step <= 0 or ph.max_steps < 1 or ph.max_attempts < 1 or ph.settle_window < 1:
+        raise ConfigError(f"{where}: physics: time_step, max_steps, max_attempts, settle_window must be positive")
+    c = recipe.camera
+    check_range(f"{where}: camera.distance", c.distance, lo=0.1, hi=10.0)
+    check_range(f"{where}: camera.elevation_deg", c.elevation_deg, lo=1.0, hi=90.0)
+    check_range(f"{where}: camera.azimuth_deg", c.azimuth_deg, lo=-360.0, hi=720.0)
+    if c.views < 1 or c.width < 8 or c.height < 8:
+        raise ConfigError(f"{where}: camera: views >= 1 and width, height >= 8 required")
+    s = recipe.sensor
+    if s.depth_model not in DEPTH_MODELS:
+        raise ConfigError(f"{where}: sensor.depth_model: unknown model {s.depth_model!r}; accepted: {', '.join(DEPTH_MODELS)}")
+    for key in ("edge_dropout", "random_dropout"):
+        if not 0.0 <= getattr(s, key) <= 1.0:
+            raise ConfigError(f"{where}: sensor.{key} must be a probability in [0, 1], got {getattr(s, key)}")
+    if s.gamma_shape <= 0 or s.correlated_noise_cells < 1 or s.mask_noise_max_pixels < 0:
+        raise ConfigError(f"{where}: sensor: gamma_shape > 0, correlated_noise_cells >= 1, mask_noise_max_pixels >= 0 required")
+    ob = recipe.observation
+    if ob.points_per_instance < 1 or ob.min_visible_pixels < 1 or ob.gt_dense_points < 1 or ob.prior_points < 1:
+        raise ConfigError(f"{where}: observation: point counts and min_visible_pixels must be >= 1")
+    return recipe
+
+
+def recipe_from_mapping(mapping: dict, where: str = "<recipe>") -> Recipe:
+    """Typed, validated recipe from a plain mapping (as loaded from YAML or a manifest)."""
+    return validate_recipe(load_dataclass(Recipe, mapping, where), where)
+
+
+def load_recipe(path: str | Path) -> Recipe:
+    """Load and validate ``scenes/<name>.yaml``; errors name the file and the key."""
+    return recipe_from_mapping(load_yaml_mapping(path), str(path))
