@@ -121,12 +121,15 @@ class PhysicsWorld:
         c, cfg = self.client, self.config
         bodies = [self.add_body(o.asset, o.nocs_to_world) for o in objects]
         try:
-            calm_steps, step = 0, 0
+            calm_steps, step, fell = 0, 0, False
             check_every = 4
             while step < cfg.max_steps:
                 for _ in range(check_every):
                     c.stepSimulation()
                 step += check_every
+                if self._any_fell(bodies):
+                    fell = True  # no need to wait for it to come to rest on nothing
+                    break
                 if self._all_slow(bodies):
                     calm_steps += check_every
                     if calm_steps >= cfg.settle_window:
@@ -136,10 +139,10 @@ class PhysicsWorld:
             poses = [self.mesh_pose(b, o.asset) for b, o in zip(bodies, objects)]
             penetration = self._max_penetration(bodies)
             rejection = None
-            if calm_steps < cfg.settle_window:
-                rejection = REJECT_NOT_SETTLED
-            elif any(self._off_table(o, p) for o, p in zip(objects, poses)):
+            if fell or any(self._off_table(o, p) for o, p in zip(objects, poses)):
                 rejection = REJECT_OFF_TABLE
+            elif calm_steps < cfg.settle_window:
+                rejection = REJECT_NOT_SETTLED
             elif penetration > cfg.max_penetration:
                 rejection = REJECT_PENETRATION
             return SettleResult(poses, step, rejection, penetration)
@@ -155,6 +158,10 @@ class PhysicsWorld:
             if np.linalg.norm(ang) > self.config.angular_velocity_threshold:
                 return False
         return True
+
+    def _any_fell(self, bodies: list[int]) -> bool:
+        """True once a body's centre of mass is well below the table top."""
+        return any(self.client.getBasePositionAndOrientation(b)[0][2] < -0.1 for b in bodies)
 
     def _max_penetration(self, bodies: list[int]) -> float:
         """Largest penetration depth (m, >= 0) over all pairs, table included."""

@@ -190,7 +190,7 @@ def _view_ground_truth(scene, v, cam_to_world, view, observed_ids, obs_cfg) -> d
         n_visible = int(np.count_nonzero(mask))
         visible.append(n_visible)
         amodal = view.amodal_pixels.get(o.instance_id, 0)
-        fraction.append(n_visible / amodal if amodal else 0.0)
+        fraction.append(min(1.0, n_visible / amodal) if amodal else 0.0)  # ties at rims
         handle_px = int(np.count_nonzero(mask & (view.part_ids == PART_HANDLE)))
         handle_visible.append(o.category == "mug" and handle_px >= obs_cfg.handle_visible_pixels)
     p = f"view_{v}/"

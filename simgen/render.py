@@ -90,7 +90,10 @@ class DepthRenderer:
                 node = pr_scene.add(mesh, pose=obj.nocs_to_world)
                 seg_map[node] = (obj.instance_id, part, 0)
                 object_nodes.setdefault(obj.instance_id, []).append(node)
-        camera = pyrender.IntrinsicsCamera(k.fx, k.fy, k.cx, k.cy, znear=self.znear, zfar=self.zfar)
+        # OpenGL samples pixel (u, v) at (u + 0.5, v + 0.5) from the image corner, OpenCV puts the
+        # centre of pixel (u, v) at (u, v): shift the principal point by half a pixel. (This holds
+        # for the SEG pass, which rasterises without multisampling; DEPTH_ONLY would not.)
+        camera = pyrender.IntrinsicsCamera(k.fx, k.fy, k.cx + 0.5, k.cy + 0.5, znear=self.znear, zfar=self.zfar)
         pr_scene.add(camera, pose=camera_to_world @ OPENCV_TO_OPENGL)
         seg, depth = self._renderer.render(pr_scene, flags=pyrender.RenderFlags.SEG, seg_node_map=seg_map)
         view = RenderedView(
