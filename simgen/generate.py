@@ -131,11 +131,16 @@ def _collision_task(args) -> str:
 _WORKER = None
 
 
-def _init_worker(recipe: Recipe, pool: AssetPool, seed: int, cache_dir, out: str) -> None:
+def _init_worker(recipe: Recipe, pool: AssetPool, seed: int, cache_dir, out: str, single_threaded: bool = False,
+                 renderer: str = "pyrender") -> None:
+    if single_threaded:
+        # One core per worker: keep Mesa's rasteriser and OpenMP (open3d) from oversubscribing.
+        os.environ["LP_NUM_THREADS"] = "1"
+        os.environ["OMP_NUM_THREADS"] = "1"
     from simgen.pipeline import SceneGenerator
 
     global _WORKER
-    _WORKER = (SceneGenerator(recipe, pool, seed, cache_dir), Path(out))
+    _WORKER = (SceneGenerator(recipe, pool, seed, cache_dir, renderer), Path(out))
 
 
 def _scene_task(index: int) -> dict:
@@ -237,7 +242,7 @@ def generate_dataset(
             mp_pool = None
         else:
             mp_pool = multiprocessing.get_context("spawn").Pool(
-                workers, initializer=_init_worker, initargs=(recipe, pool, seed, cache_dir, str(out))
+                workers, initializer=_init_worker, initargs=(recipe, pool, seed, cache_dir, str(out), True)
             )
             results = mp_pool.imap_unordered(_scene_task, todo)
         for r in results:

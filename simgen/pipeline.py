@@ -62,14 +62,23 @@ class SceneResult:
 class SceneGenerator:
     """Makes scenes of one recipe from one asset pool (one instance per worker process)."""
 
-    def __init__(self, recipe: Recipe, pool: AssetPool, seed: int, cache_dir: Path | None = None):
+    def __init__(self, recipe: Recipe, pool: AssetPool, seed: int, cache_dir: Path | None = None,
+                 renderer: str = "pyrender"):
+        """``renderer="tiny"`` swaps in PyBullet's TinyRenderer (benchmarks only: no part ids)."""
         self.recipe = recipe
         self.pool = pool
         self.seed = seed
         cam = recipe.camera
         self.intrinsics = Intrinsics(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
         self.physics = PhysicsWorld(recipe.table, recipe.physics, cache_dir)
-        self.renderer = DepthRenderer(self.intrinsics, recipe.table, cam.znear, cam.zfar)
+        if renderer == "pyrender":
+            self.renderer = DepthRenderer(self.intrinsics, recipe.table, cam.znear, cam.zfar)
+        elif renderer == "tiny":
+            from simgen.render_tiny import TinyDepthRenderer
+
+            self.renderer = TinyDepthRenderer(self.intrinsics, recipe.table, cam.znear, cam.zfar)
+        else:
+            raise ValueError(f"unknown renderer {renderer!r}; accepted: pyrender, tiny")
         categories = recipe.objects.categories
         weights = np.array([(recipe.objects.category_weights or {}).get(c, 1.0) for c in categories], float)
         if weights.sum() <= 0:

@@ -32,7 +32,10 @@ def draw_scene_preview(reader: ObservationReader, index: int, path: Path, view: 
     fig = plt.figure(figsize=(15, 4.6), dpi=90)
     ax = fig.add_subplot(1, 3, 1)
     depth = np.where(obs.depth > 0, obs.depth, np.nan)
-    im = ax.imshow(depth, cmap="viridis")
+    # Stretch the colours over the objects and the table around them, not the far floor.
+    near = obs.depth[(obs.instance_mask > 0) & (obs.depth > 0)]
+    vmin, vmax = (np.percentile(near, 1) - 0.05, np.percentile(near, 99) + 0.3) if near.size else (None, None)
+    im = ax.imshow(depth, cmap="viridis", vmin=vmin, vmax=vmax)
     fig.colorbar(im, ax=ax, fraction=0.035, label="z-depth (m)")
     ax.set_title(f"scene {index} view {view}: depth (white = no return)")
     ax.axis("off")

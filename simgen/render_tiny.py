@@ -61,7 +61,16 @@ class TinyDepthRenderer:
             )
         return self._visuals[asset.asset_id]
 
-    def render(self, scene: Scene, camera_to_world: np.ndarray) -> RenderedView:
+    def render(self, scene: Scene, camera_to_world: np.ndarray, amodal: bool = False) -> RenderedView:
+        """Same contract as ``DepthRenderer.render``; part ids are all 0 (no handle labels)."""
+        view = self._render_once(scene, camera_to_world)
+        if amodal:
+            for obj in scene.objects:
+                alone = self._render_once(Scene(scene.scene_index, [obj]), camera_to_world)
+                view.amodal_pixels[obj.instance_id] = int(np.count_nonzero(alone.instance_ids))
+        return view
+
+    def _render_once(self, scene: Scene, camera_to_world: np.ndarray) -> RenderedView:
         k = self.intrinsics
         bodies = {}
         for obj in scene.objects:

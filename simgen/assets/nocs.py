@@ -46,5 +46,7 @@ def validate_mesh(mesh: trimesh.Trimesh, source: str, require_watertight: bool =
     if require_watertight:
         if not mesh.is_watertight:
             raise AssetError(f"{source}: not watertight (open edges or non-manifold); physics needs a closed volume")
+        if not mesh.is_winding_consistent:
+            raise AssetError(f"{source}: inconsistent winding (some faces point inward); physics needs a closed volume")
         if mesh.volume <= 0.0:
             raise AssetError(f"{source}: non-positive volume {mesh.volume:.3g} (inverted or inconsistent winding)")

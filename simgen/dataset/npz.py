@@ -32,7 +32,7 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: int = 1) -> N
                 if arr.dtype == object:
                     raise TypeError(f"{path.name}: member {key!r} has dtype object; store strings as str arrays")
                 buf = io.BytesIO()
-                np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
+                np.lib.format.write_array(buf, np.require(arr, requirements='C'), allow_pickle=False)  # keeps 0-d
                 info = zipfile.ZipInfo(f"{key}.npy", date_time=_FIXED_TIME)
                 info.compress_type = method
                 zf.writestr(info, buf.getvalue())
