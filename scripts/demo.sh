@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The main job on the embedded default: set up the machine, generate a small tabletop
+# dataset with previews, and summarise it. Re-running completes or reuses data/demo.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export PYOPENGL_PLATFORM=egl
+OUT=${OUT:-data/demo}
+.venv/bin/simgen generate --scene scenes/tabletop.yaml --num-scenes "${NUM_SCENES:-24}" --out "$OUT" \
+  --seed "${SEED:-0}" --workers "${WORKERS:-2}" --previews 4 --resume
+.venv/bin/simgen info "$OUT"
