@@ -6,7 +6,7 @@ objects:
   categories: [bottle, bowl, camera, can, laptop, mug]
 placement:
   mode: packed
-  region_half_extents: [0.3, 0.25]
+  region_half_extents: [0.4, 0.32]
   drop_height: [0.002, 0.01]
   min_gap: 0.004
 camera:

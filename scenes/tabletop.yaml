@@ -10,7 +10,7 @@ assets:
   instances_per_category: 16
 placement:
   mode: scatter
-  region_half_extents: [0.3, 0.22]
+  region_half_extents: [0.35, 0.27]
   drop_height: [0.005, 0.03]
   upright: true
 camera:

@@ -59,11 +59,16 @@ class PhysicsWorld:
         half = [table.size_x / 2, table.size_y / 2, table.thickness / 2]
         shape = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
         self.table_body = self.client.createMultiBody(0, shape, basePosition=[0, 0, -table.thickness / 2])
-        self.client.changeDynamics(self.table_body, -1, lateralFriction=config.lateral_friction)
+        self.client.changeDynamics(self.table_body, -1, **self._friction())
         self._models: dict[str, _BodyModel] = {}
 
     def close(self) -> None:
         self.client.disconnect()
+
+    def _friction(self) -> dict[str, float]:
+        c = self.config
+        return {"lateralFriction": c.lateral_friction, "rollingFriction": c.rolling_friction,
+                "spinningFriction": c.spinning_friction}
 
     def _model(self, asset: Asset) -> _BodyModel:
         model = self._models.get(asset.asset_id)
@@ -99,9 +104,7 @@ class PhysicsWorld:
             baseInertialFramePosition=ipos,
             baseInertialFrameOrientation=iquat,
         )
-        self.client.changeDynamics(
-            body, -1, lateralFriction=self.config.lateral_friction, localInertiaDiagonal=model.principal_inertia.tolist()
-        )
+        self.client.changeDynamics(body, -1, localInertiaDiagonal=model.principal_inertia.tolist(), **self._friction())
         return body
 
     def mesh_pose(self, body: int, asset: Asset) -> np.ndarray:

@@ -39,40 +39,62 @@ def place_objects(assets: list[Asset], config: PlacementConfig, rng: np.random.G
     """
     if config.mode == "pile":
         return _pile(assets, config, rng)
+    for _ in range(LAYOUT_TRIES):  # new positions for the same objects before giving up on them
+        poses = _side_by_side(assets, config, rng)
+        if poses is not None:
+            return poses
+    raise PlacementError(f"could not lay out {len(assets)} objects without overlap in the region")
+
+
+#: Layout attempts with the same objects, and position draws per object within one attempt.
+LAYOUT_TRIES = 10
+POSITION_TRIES = 200
+
+
+def _side_by_side(assets: list[Asset], config: PlacementConfig, rng: np.random.Generator) -> list[np.ndarray] | None:
+    """Scatter or packed layout with axis-aligned footprints (after yaw) kept ``min_gap`` apart.
+
+    Larger footprints are placed first (they are the hard ones); returns None on failure.
+    """
     upright = config.upright or config.mode == "packed"
-    poses, centres, radii = [], [], []
-    hx, hy = config.region_half_extents
-    for asset in assets:
-        R = _orientation(rng, upright)
-        lo, hi = _rotated_bounds(asset, R)
-        radius = 0.5 * float(np.linalg.norm((hi - lo)[:2]))
-        offset = -(lo + hi)[:2] / 2  # bounding-box centre -> mesh origin in xy
-        for _ in range(400):
+    region = np.asarray(config.region_half_extents)
+    rotations = [_orientation(rng, upright) for _ in assets]
+    bounds = [_rotated_bounds(a, R) for a, R in zip(assets, rotations)]
+    half = [0.5 * (hi - lo)[:2] for lo, hi in bounds]
+    order = sorted(range(len(assets)), key=lambda i: -float(np.prod(half[i])))
+    centres: dict[int, np.ndarray] = {}
+    for i in order:
+        for _ in range(POSITION_TRIES):
             if config.mode == "packed":
-                xy = _packed_candidate(centres, radii, radius, config.min_gap, rng)
+                xy = _packed_candidate(centres, half, i, config.min_gap, rng)
             else:
-                xy = rng.uniform([-hx, -hy], [hx, hy])
-            if abs(xy[0]) > hx or abs(xy[1]) > hy:
+                xy = rng.uniform(-region, region)
+            if np.any(np.abs(xy) > region):
                 continue
-            if all(np.linalg.norm(xy - c) >= radius + r + config.min_gap for c, r in zip(centres, radii)):
+            if all(np.any(np.abs(xy - c) >= half[i] + half[j] + config.min_gap) for j, c in centres.items()):
+                centres[i] = xy
                 break
         else:
-            raise PlacementError(f"could not place {asset.asset_id} without overlap in the region")
-        centres.append(xy)
-        radii.append(radius)
+            return None
+    poses = []
+    for i, (R, (lo, hi)) in enumerate(zip(rotations, bounds)):
+        offset = -(lo + hi)[:2] / 2  # footprint centre -> mesh origin in xy
         z = -lo[2] + rng.uniform(*config.drop_height)
-        poses.append(make_transform(R, np.r_[xy + offset, z]))
+        poses.append(make_transform(R, np.r_[centres[i] + offset, z]))
     return poses
 
 
-def _packed_candidate(centres, radii, radius, gap, rng) -> np.ndarray:
-    """A spot touching an already placed object (or the centre for the first one)."""
+def _packed_candidate(centres: dict, half: list, i: int, gap: float, rng: np.random.Generator) -> np.ndarray:
+    """A spot right beside an already placed footprint (near the middle for the first one)."""
     if not centres:
         return rng.uniform(-0.02, 0.02, 2)
-    k = rng.integers(len(centres))
-    angle = rng.uniform(0, 2 * np.pi)
-    dist = radii[k] + radius + gap * (1.0 + 0.5 * rng.random())
-    return centres[k] + dist * np.array([np.cos(angle), np.sin(angle)])
+    j = list(centres)[int(rng.integers(len(centres)))]
+    axis = int(rng.integers(2))
+    side = rng.choice([-1.0, 1.0])
+    xy = centres[j].copy()
+    xy[axis] += side * (half[i][axis] + half[j][axis] + gap * (1.0 + 0.5 * rng.random()))
+    xy[1 - axis] += rng.uniform(-1, 1) * (half[i][1 - axis] + half[j][1 - axis]) * 0.5
+    return xy
 
 
 def _pile(assets: list[Asset], config: PlacementConfig, rng: np.random.Generator) -> list[np.ndarray]:

@@ -56,7 +56,8 @@ def draw_scene_preview(reader: ObservationReader, index: int, path: Path, view: 
                    label=str(cat) if str(cat) not in [str(c) for c in obs.categories[:k]] else None)
     if len(obs.categories):
         allp = obs.points.reshape(-1, 3)
-        centre, half = allp.mean(0), (allp.max(0) - allp.min(0)).max() / 2 + 1e-3
+        lo, hi = np.percentile(allp, 2, axis=0), np.percentile(allp, 98, axis=0)  # robust to mask bleed
+        centre, half = (lo + hi) / 2, (hi - lo).max() / 2 + 0.02
         ax.set_xlim(centre[0] - half, centre[0] + half)
         ax.set_ylim(centre[2] - half, centre[2] + half)
         ax.set_zlim(-centre[1] - half, -centre[1] + half)

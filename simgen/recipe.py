@@ -90,6 +90,9 @@ class PhysicsConfig:
     #: Kilograms per cubic metre of the closed mesh volume (light: most of these objects are hollow).
     density: float = 300.0
     lateral_friction: float = 0.7
+    #: Resistance to rolling and spinning (PyBullet units, metres): cans and bottles stop rolling.
+    rolling_friction: float = 0.002
+    spinning_friction: float = 0.002
 
 
 @dataclasses.dataclass(frozen=True)
