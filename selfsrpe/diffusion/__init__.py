@@ -1,0 +1,1 @@
+"""Conditional point-cloud diffusion: variance schedule, samplers (the ε-network is in model/)."""
