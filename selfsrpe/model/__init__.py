@@ -1,0 +1,1 @@
+"""The Self-SRPE network: point operations, transformer stages, diffusion decoder, pose heads."""

@@ -1,0 +1,79 @@
+"""Point-cloud operations in pure PyTorch (run on the CPU; no CUDA-only kernels).
+
+Shapes: batches of B instances with N points, ``xyz`` (B, N, 3); optional ``mask`` (B, N) bool
+marks valid points, so instances with different point counts share one padded batch. Every
+operation is vectorised over the batch and the points; farthest-point sampling iterates over
+the samples it picks (inherently sequential), not over points.
+"""
+
+from __future__ import annotations
+
+import torch
+
+_FAR = 1e10
+
+
+def gather_points(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """Pick rows of (B, N, *C) ``values`` with (B, *S) ``index`` -> (B, *S, *C)."""
+    b = values.shape[0]
+    flat = index.reshape(b, -1)
+    trailing = values.shape[2:]
+    picked = torch.gather(values, 1, flat.view(b, -1, *([1] * len(trailing))).expand(-1, -1, *trailing))
+    return picked.view(*index.shape, *trailing)
+
+
+def pairwise_sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B, N, M) squared distances between (B, N, 3) and (B, M, 3)."""
+    return (a.unsqueeze(2) - b.unsqueeze(1)).pow(2).sum(-1)
+
+
+def farthest_point_sample(xyz: torch.Tensor, count: int, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, count) indices of a farthest-point subset, deterministic: starts at the first valid point.
+
+    Invalid points (mask False) are never picked unless an instance has fewer valid points than
+    ``count``, in which case its valid points repeat.
+    """
+    b, n, _ = xyz.shape
+    valid = torch.ones(b, n, dtype=torch.bool, device=xyz.device) if mask is None else mask
+    chosen = torch.empty(b, count, dtype=torch.long, device=xyz.device)
+    dist = torch.where(valid, torch.full((b, n), _FAR, device=xyz.device), torch.full((b, n), -1.0, device=xyz.device))
+    current = valid.float().argmax(dim=1)  # first valid point
+    for i in range(count):
+        chosen[:, i] = current
+        d = (xyz - gather_points(xyz, current[:, None])).pow(2).sum(-1)
+        dist = torch.where(valid, torch.minimum(dist, d), dist)
+        current = dist.argmax(dim=1)
+    return chosen
+
+
+def knn(query: torch.Tensor, reference: torch.Tensor, k: int, reference_mask: torch.Tensor | None = None
+        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """k nearest reference points of each query point: (B, Q, k) indices and squared distances."""
+    d = pairwise_sq_dist(query, reference)
+    if reference_mask is not None:
+        d = d.masked_fill(~reference_mask[:, None, :], _FAR)
+    dist, idx = torch.topk(d, k, dim=-1, largest=False)
+    return idx, dist
+
+
+def ball_query(query: torch.Tensor, reference: torch.Tensor, radius: float, k: int,
+               reference_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Up to k reference points within ``radius`` of each query point, nearest first.
+
+    Returns (B, Q, k) indices and a (B, Q, k) bool mask of which slots hold a real neighbour
+    (slots past the last neighbour repeat the nearest one and are masked out).
+    """
+    idx, dist = knn(query, reference, k, reference_mask)
+    inside = dist <= radius * radius
+    inside[..., 0] |= dist[..., 0] < _FAR  # the nearest point always counts: no empty ball
+    idx = torch.where(inside, idx, idx[..., :1].expand_as(idx))
+    return idx, inside
+
+
+def feature_knn(query_features: torch.Tensor, reference_features: torch.Tensor, k: int,
+                reference_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, Q, k) indices of the k reference points closest in feature space (Euclidean)."""
+    d = torch.cdist(query_features, reference_features)
+    if reference_mask is not None:
+        d = d.masked_fill(~reference_mask[:, None, :], _FAR)
+    return torch.topk(d, k, dim=-1, largest=False).indices
