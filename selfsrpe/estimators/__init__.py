@@ -1,0 +1,1 @@
+"""Estimators: the contract (``base``) and the baselines ``oracle``, ``centroid``, ``icp``."""

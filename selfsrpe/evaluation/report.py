@@ -1,0 +1,28 @@
+"""Markdown rendering of the headline metrics."""
+
+from __future__ import annotations
+
+COLUMNS = ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm", "chamfer")
+HEADERS = ("IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm", "CD (×10⁻³)")
+
+
+def headline_markdown(metrics: dict) -> str:
+    """A table: one row per category and the mean; AP in percent, Chamfer x 1e3."""
+    lines = [
+        f"### {metrics['estimator']} on {metrics['dataset']} ({metrics['scenes']} scenes, {metrics['objects']} objects, "
+        f"{metrics['seconds_per_object'] * 1000:.1f} ms per object)",
+        "",
+        "| category | " + " | ".join(HEADERS) + " |",
+        "|---" * (len(HEADERS) + 1) + "|",
+    ]
+    rows = list(metrics["per_category"].items()) + [("**mean**", metrics["mean"])]
+    for name, row in rows:
+        cells = []
+        for key in COLUMNS:
+            value = row.get(key)
+            cells.append("–" if value is None or value != value else (f"{value:.2f}" if key == "chamfer" else f"{value:.1f}"))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("AP in percent (NOCS protocol: greedy per-class matching by score; correct oriented-box IoU); "
+                 "CD: " + metrics["chamfer_units"] + ".")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,104 @@
+"""Run an estimator over a dataset and score it: the one place, with ``oracle``, that reads
+ground truth. Writes ``metrics.json``, ``metrics.md``, mAP curve plots and scene overlays.
+
+Only observed instances (those present in the observations, i.e. detected) are scored: the
+estimators receive the detections, as in the NOCS protocol where a detector's masks are given.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from selfsrpe.evaluation import average_precision as ap
+from selfsrpe.evaluation.figures import draw_scene_overlay, plot_ap_curves
+from selfsrpe.evaluation.metrics import chamfer_distance, relative_scale_error, rotation_error_deg, translation_error_cm
+from selfsrpe.evaluation.report import headline_markdown
+from simgen.dataset.ground_truth_reader import GroundTruthReader
+from simgen.dataset.observation_reader import ObservationReader
+
+HEADLINE_KEYS = ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
+#: Chamfer distances are reported x 1e3 (NOCS-normalised units), as in the shape tables of SPD/SGPA.
+CHAMFER_FACTOR = 1e3
+
+
+@dataclasses.dataclass
+class EvaluationResult:
+    metrics: dict
+    report_dir: Path
+
+
+def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max_scenes: int | None = None,
+                       overlay_scenes: int = 3, progress: bool = True) -> EvaluationResult:
+    """Score ``estimator`` on the dataset in ``data_dir``; write the report into ``out_dir``."""
+    data_dir, out_dir = Path(data_dir), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    observations = ObservationReader(data_dir)
+    truth = GroundTruthReader(data_dir)
+    priors = observations.priors()
+    indices = observations.indices[:max_scenes] if max_scenes else observations.indices
+
+    gt_views, pred_views = [], []
+    per_instance = collections.defaultdict(lambda: collections.defaultdict(list))
+    seconds, objects = 0.0, 0
+    overlays = []
+    for n, index in enumerate(tqdm(indices, desc=f"evaluating {estimator.name}", unit="scene", disable=not progress)):
+        scene = observations.scene(index)
+        t0 = time.perf_counter()
+        estimates = estimator.estimate(scene, priors)
+        seconds += time.perf_counter() - t0
+        for v, (view, preds) in enumerate(zip(scene.views, estimates)):
+            objects += len(view.instance_ids)
+            observed = [g for g in truth.view(index, v) if g.observed]
+            gt_views.append(observed)
+            pred_views.append(preds)
+            by_id = {g.instance_id: g for g in observed}
+            gt_shapes = {g.instance_id: truth.asset(g.asset_id).dense_points for g in observed}
+            for p in preds:
+                g = by_id.get(p.instance_id)
+                if g is None:
+                    continue
+                stats = per_instance[g.category]
+                stats["rotation_deg"].append(rotation_error_deg(p.rotation, g.rotation, g.symmetric_about_y))
+                stats["translation_cm"].append(translation_error_cm(p.translation, g.translation))
+                stats["scale_rel"].append(relative_scale_error(p.scale, g.scale))
+                stats["chamfer"].append(chamfer_distance(p.shape, gt_shapes[g.instance_id]) * CHAMFER_FACTOR)
+            if n < overlay_scenes and v == 0:
+                overlays.append(draw_scene_overlay(
+                    view.depth, view.intrinsics, preds, observed, out_dir / f"scene_{index:06d}_boxes.png",
+                    f"{estimator.name}: scene {index}", gt_shapes))
+
+    result = ap.evaluate(gt_views, pred_views)
+    headline = result.headline()
+    categories = [c for c in headline if c != "mean"]
+    metrics = {
+        "estimator": estimator.name,
+        "dataset": str(data_dir),
+        "scenes": len(indices),
+        "objects": objects,
+        "seconds_per_object": seconds / max(objects, 1),
+        "mean": dict(headline["mean"]),
+        "per_category": {c: dict(headline[c]) for c in categories},
+        "median_errors": {},
+        "chamfer_units": "mean squared NN distance both ways, summed, NOCS units, x 1e-3",
+    }
+    chamfer_all = []
+    for c in categories:
+        s = per_instance.get(c, {})
+        if s:
+            metrics["per_category"][c]["chamfer"] = float(np.mean(s["chamfer"]))
+            chamfer_all.append(metrics["per_category"][c]["chamfer"])
+            metrics["median_errors"][c] = {k: float(np.median(v)) for k, v in s.items() if k != "chamfer"}
+    metrics["mean"]["chamfer"] = float(np.mean(chamfer_all)) if chamfer_all else float("nan")
+
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
+    (out_dir / "metrics.md").write_text(headline_markdown(metrics))
+    thresholds, curves = result.curves()
+    plot_ap_curves(thresholds, curves, out_dir / "map_curves.png", f"{estimator.name} on {data_dir.name}")
+    return EvaluationResult(metrics, out_dir)

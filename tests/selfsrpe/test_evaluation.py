@@ -1,0 +1,84 @@
+"""The evaluation runner end to end on a generated dataset: the oracle is perfect, a perturbed
+oracle lands in the expected buckets, the floor is worse, and the report files exist."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from selfsrpe.cli import main
+from selfsrpe.estimators.base import InstanceEstimate
+from selfsrpe.estimators.centroid import CentroidEstimator
+from selfsrpe.estimators.oracle import OracleEstimator
+from selfsrpe.evaluation.runner import HEADLINE_KEYS, evaluate_estimator
+from simgen.dataset import layout
+from simgen.dataset.ground_truth_reader import GroundTruthReader
+from simgen.dataset.observation_reader import ObservationReader
+from simgen.transforms import rotation_about
+
+
+class PerturbedOracle(OracleEstimator):
+    """Ground truth turned by a known angle about the NOCS x axis and shifted by a known offset."""
+
+    name = "perturbed-oracle"
+
+    def __init__(self, truth, degrees: float, shift_cm: float):
+        super().__init__(truth)
+        self.delta = rotation_about(np.array([1.0, 0, 0]), np.radians(degrees))
+        self.shift = np.array([shift_cm / 100.0, 0, 0])
+
+    def estimate(self, scene, priors):
+        out = super().estimate(scene, priors)
+        return [[InstanceEstimate(e.instance_id, e.category, e.rotation @ self.delta, e.translation + self.shift,
+                                  e.scale, e.size, e.shape, e.score) for e in view] for view in out]
+
+
+def test_oracle_scores_perfect(clean_dataset, tmp_path):
+    m = evaluate_estimator(OracleEstimator(GroundTruthReader(clean_dataset)), clean_dataset, tmp_path, progress=False).metrics
+    for key in HEADLINE_KEYS:
+        assert m["mean"][key] == pytest.approx(100.0), key
+        for c, row in m["per_category"].items():
+            assert row[key] == pytest.approx(100.0), (c, key)
+    assert m["mean"]["chamfer"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_perturbed_oracle_lands_in_the_expected_buckets(clean_dataset, tmp_path):
+    # 7 degrees and 3 cm: fails every 5° and 2 cm threshold, passes 10°5cm and 10°10cm.
+    est = PerturbedOracle(GroundTruthReader(clean_dataset), degrees=7.0, shift_cm=3.0)
+    m = evaluate_estimator(est, clean_dataset, tmp_path, progress=False).metrics["mean"]
+    assert m["5deg2cm"] == m["5deg5cm"] == m["10deg2cm"] == 0.0
+    assert m["10deg5cm"] == pytest.approx(100.0) and m["10deg10cm"] == pytest.approx(100.0)
+    assert m["iou25"] == pytest.approx(100.0)
+    assert m["iou75"] < 100.0
+
+
+def test_centroid_is_a_floor_and_needs_no_ground_truth(clean_dataset, tmp_path):
+    obs_only = tmp_path / "obs_only"
+    shutil.copytree(clean_dataset, obs_only)
+    shutil.rmtree(obs_only / layout.GROUND_TRUTH)
+    reader = ObservationReader(obs_only)
+    est = CentroidEstimator()
+    for i in reader.indices:
+        scene = reader.scene(i)
+        out = est.estimate(scene, reader.priors())
+        assert [e.instance_id for e in out[0]] == scene.views[0].instance_ids.tolist()
+    m = evaluate_estimator(est, clean_dataset, tmp_path / "report", progress=False).metrics["mean"]
+    assert m["10deg10cm"] < 50.0
+
+
+def test_cli_writes_the_report(clean_dataset, tmp_path, capsys):
+    out = tmp_path / "report"
+    assert main(["evaluate", "--data", str(clean_dataset), "--estimator", "centroid", "--out", str(out),
+                 "--overlays", "1"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(HEADLINE_KEYS) | {"chamfer"} <= set(metrics["mean"])
+    assert set(metrics["per_category"]) <= {"bottle", "bowl", "camera", "can", "laptop", "mug"}
+    for name in ("metrics.md", "map_curves.png", "scene_000000_boxes.png"):
+        assert (out / name).stat().st_size > 500, name
+    assert "| **mean** |" in capsys.readouterr().out
+
+
+def test_unknown_estimator_is_named(clean_dataset, tmp_path, capsys):
+    assert main(["evaluate", "--data", str(clean_dataset), "--estimator", "magic", "--out", str(tmp_path)]) == 2
+    assert "magic" in capsys.readouterr().err
