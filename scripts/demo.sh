@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: set up the machine, generate a small tabletop
-# dataset with previews, and summarise it. Re-running completes or reuses data/demo.
+# dataset with previews, summarise it, and evaluate the centroid and ICP baselines on it.
+# Re-running completes or reuses data/demo.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -9,3 +10,6 @@ OUT=${OUT:-data/demo}
 .venv/bin/simgen generate --scene scenes/tabletop.yaml --num-scenes "${NUM_SCENES:-24}" --out "$OUT" \
   --seed "${SEED:-0}" --workers "${WORKERS:-2}" --previews 4 --resume
 .venv/bin/simgen info "$OUT"
+for estimator in centroid icp; do
+  .venv/bin/selfsrpe evaluate --data "$OUT" --estimator "$estimator" --out "$OUT/reports/$estimator"
+done

@@ -1,0 +1,178 @@
+"""IcpEstimator recovers known similarity transforms of prior-shaped partial views.
+
+The views are rendered by ray casting the category's mean-shape mesh (the shape the prior is
+sampled from) with the REAL275 camera, so the cloud is a true single-view partial surface.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import open3d as o3d
+import pytest
+from scipy.spatial.transform import Rotation
+
+from selfsrpe.estimators.base import InstanceEstimate
+from selfsrpe.estimators.icp import IcpConfig, IcpEstimator
+from simgen.assets.families import FAMILIES, make_procedural_asset
+from simgen.assets.library import category_prior
+from simgen.camera import Intrinsics
+from simgen.dataset.observation_reader import SceneObservation, ViewObservation
+from simgen.transforms import look_at
+
+SYMMETRIC = {"bottle", "bowl", "can"}
+K = Intrinsics().matrix.astype(np.float64)
+WIDTH, HEIGHT = Intrinsics().width, Intrinsics().height
+
+
+@lru_cache(maxsize=None)
+def mean_asset(category: str):
+    return make_procedural_asset(category, FAMILIES[category].mean_params(), f"{category}-mean")
+
+
+@lru_cache(maxsize=None)
+def prior(category: str) -> np.ndarray:
+    return category_prior(category, 2048)
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    return IcpEstimator(seed=0)
+
+
+def render(category: str, R: np.ndarray, t: np.ndarray, s: float, num_points: int = 1024, seed: int = 0):
+    """Ray-cast the posed mean mesh; returns points, normals (N, 3), depth, mask and handle pixels."""
+    asset = mean_asset(category)
+    V = (s * np.asarray(asset.mesh.vertices) @ R.T + t).astype(np.float32)
+    F = np.asarray(asset.mesh.faces, dtype=np.uint32)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(F))
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float32)
+    dirs = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    rays = np.concatenate([np.zeros_like(dirs), dirs], -1).astype(np.float32)
+    hit = scene.cast_rays(o3d.core.Tensor(rays))
+    t_hit = hit["t_hit"].numpy()
+    mask = np.isfinite(t_hit)
+    depth = np.where(mask, t_hit, 0.0).astype(np.float32)  # z-depth: the rays have unit z
+    rows, cols = np.nonzero(mask)
+    points = dirs[rows, cols] * depth[rows, cols, None]
+    normals = hit["primitive_normals"].numpy()[rows, cols]
+    normals[(normals * points).sum(1) > 0] *= -1.0
+    prim = hit["primitive_ids"].numpy()[rows, cols]
+    handle_pixels = int((asset.part_labels[prim] == 1).sum())
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(points), num_points, replace=len(points) < num_points)
+    return points[pick].astype(np.float32), normals[pick].astype(np.float32), depth, mask, handle_pixels
+
+
+def table_pose(elevation_deg: float, azimuth_deg: float, yaw_deg: float, tilt_deg: float = 0.0,
+               distance: float = 0.8, offset=(0.03, -0.02)):
+    """R, t of an object (NOCS y up, tilted a little) seen by a camera looking down at a table."""
+    el, az = np.radians(elevation_deg), np.radians(azimuth_deg)
+    eye = distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    aim = np.array([offset[0], offset[1], 0.0])
+    cam_to_world = look_at(eye + aim, aim)
+    nocs_to_world = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # NOCS y -> world z
+    tilt = Rotation.from_rotvec(np.radians(tilt_deg) * np.array([1.0, 0.0, 0.0])).as_matrix()
+    R_obj = nocs_to_world @ tilt @ Rotation.from_euler("y", yaw_deg, degrees=True).as_matrix()
+    R = cam_to_world[:3, :3].T @ R_obj
+    t = cam_to_world[:3, :3].T @ (np.array([offset[0], offset[1], 0.0]) - cam_to_world[:3, 3])
+    return R, t
+
+
+def errors(est: InstanceEstimate, R, t, s, symmetric: bool):
+    if symmetric:
+        rot = np.degrees(np.arccos(np.clip(est.rotation[:, 1] @ R[:, 1], -1, 1)))
+    else:
+        rot = np.degrees(np.arccos(np.clip((np.trace(est.rotation.T @ R) - 1) / 2, -1, 1)))
+    return rot, 100 * np.linalg.norm(est.translation - t), abs(est.scale - s) / s
+
+
+CASES = [
+    # category, scale (bbox diagonal, m), elevation, azimuth, yaw, tilt (degrees)
+    ("bottle", 0.26, 45.0, 20.0, 0.0, 12.0),
+    ("bowl", 0.20, 55.0, 140.0, 0.0, -8.0),
+    ("mug", 0.15, 40.0, 60.0, 17.0, 5.0),
+    ("camera", 0.17, 35.0, 250.0, 33.0, 7.0),
+    ("laptop", 0.42, 50.0, -60.0, 23.0, 4.0),
+]
+
+
+@pytest.mark.parametrize("category, scale, elevation, azimuth, yaw, tilt", CASES)
+def test_recovers_a_known_similarity_of_a_prior_shaped_partial_view(estimator, category, scale, elevation,
+                                                                     azimuth, yaw, tilt):
+    R, t = table_pose(elevation, azimuth, yaw, tilt)
+    points, normals, _, _, handle_pixels = render(category, R, t, scale)
+    if category == "mug":
+        assert handle_pixels > 100  # the handle is in view, so the full rotation is defined
+    est = estimator.estimate_instance(points, normals, category, 1, {category: prior(category)})
+    rot, trans_cm, scale_err = errors(est, R, t, scale, category in SYMMETRIC)
+    assert rot < 10.0, f"{category}: rotation error {rot:.1f} deg"
+    assert trans_cm < 1.0, f"{category}: translation error {trans_cm:.2f} cm"
+    assert scale_err < 0.10, f"{category}: relative scale error {scale_err:.3f}"
+    assert np.allclose(est.size, prior(category).max(0) - prior(category).min(0), atol=1e-6)
+    assert np.array_equal(est.shape, prior(category))
+    assert 0.0 <= est.score <= 1.0
+
+
+def test_recovers_a_generic_orientation_without_normals(estimator):
+    """A random rotation (no 'upright' anywhere) of a non-symmetric category; normals estimated."""
+    R = Rotation.from_rotvec([0.9, -1.7, 0.6]).as_matrix()
+    t = np.array([-0.04, 0.03, 0.75])
+    points, _, _, _, _ = render("camera", R, t, 0.18, seed=3)
+    est = estimator.estimate_instance(points, None, "camera", 4, {"camera": prior("camera")})
+    rot, trans_cm, scale_err = errors(est, R, t, 0.18, False)
+    assert rot < 10.0 and trans_cm < 1.0 and scale_err < 0.10, (rot, trans_cm, scale_err)
+
+
+def test_estimate_uses_the_view_depth_and_returns_one_estimate_per_instance(estimator):
+    R, t = table_pose(45.0, 100.0, 40.0)
+    points, normals, depth, mask, _ = render("can", R, t, 0.14)
+    view = ViewObservation(
+        depth=depth, intrinsics=K.astype(np.float32), camera_to_world=np.eye(4, dtype=np.float32),
+        instance_mask=mask.astype(np.int32) * 7, instance_ids=np.array([7], np.int32),
+        categories=np.array(["can"]), points=points[None], normals=normals[None],
+        visible_pixels=np.array([int(mask.sum())], np.int32), bbox_2d=np.zeros((1, 4), np.int32))
+    out = estimator.estimate(SceneObservation(index=0, views=[view]), {"can": prior("can")})
+    assert len(out) == 1 and len(out[0]) == 1
+    est = out[0][0]
+    assert est.instance_id == 7 and est.category == "can"
+    rot, trans_cm, scale_err = errors(est, R, t, 0.14, True)
+    assert rot < 10.0 and trans_cm < 1.0 and scale_err < 0.10, (rot, trans_cm, scale_err)
+    assert est.nocs_to_camera.shape == (4, 4)
+
+
+def test_deterministic_for_a_seed_and_robust_to_outliers():
+    R, t = table_pose(60.0, 10.0, 70.0)
+    points, normals, _, _, _ = render("mug", R, t, 0.15, seed=5)
+    rng = np.random.default_rng(0)
+    outliers = rng.choice(len(points), 40, replace=False)  # ~4 % background points behind the mug
+    points = points.copy()
+    points[outliers] += np.array([0.0, 0.0, 0.05]) + rng.normal(scale=0.02, size=(40, 3))
+    priors = {"mug": prior("mug")}
+    a = IcpEstimator(seed=1).estimate_instance(points, normals, "mug", 1, priors)
+    b = IcpEstimator(seed=1).estimate_instance(points, normals, "mug", 1, priors)
+    assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
+    assert a.scale == b.scale and a.score == b.score
+    rot, trans_cm, scale_err = errors(a, R, t, 0.15, True)  # handle mostly hidden at this yaw
+    assert rot < 10.0 and trans_cm < 1.5 and scale_err < 0.15, (rot, trans_cm, scale_err)
+
+
+def test_config_knobs_and_errors():
+    fast = IcpEstimator(num_start_rotations=12, iterations=4, coarse_iterations=5, top_k=2, expand_best=1)
+    assert fast.config.num_start_rotations == 12 and len(fast._starts) == 12
+    R, t = table_pose(45.0, 0.0, 0.0)
+    points, normals, _, _, _ = render("bottle", R, t, 0.25)
+    est = fast.estimate_instance(points, normals, "bottle", 1, {"bottle": prior("bottle")})
+    assert np.isfinite(est.rotation).all() and est.scale > 0
+    assert IcpConfig.from_dict({"yaw_offsets_deg": [0, 36]}).yaw_offsets_deg == (0.0, 36.0)
+    assert len(IcpEstimator(yaw_offsets_deg=(0, 36))._starts) == 120
+    with pytest.raises(ValueError, match="warp_speed"):
+        IcpConfig.from_dict({"warp_speed": 9})
+    with pytest.raises(ValueError, match="num_start_rotations"):
+        IcpConfig(num_start_rotations=61)
+    with pytest.raises(KeyError, match="no shape prior"):
+        fast.estimate_instance(points, normals, "teapot", 1, {"bottle": prior("bottle")})
+    with pytest.raises(ValueError, match="at least 3"):
+        fast.estimate_instance(points[:1], normals[:1], "bottle", 1, {"bottle": prior("bottle")})
