@@ -8,7 +8,6 @@ metric scale.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
 import tempfile
@@ -18,6 +17,7 @@ import numpy as np
 import trimesh
 
 from simgen.assets.base import Asset
+from simgen.stdio import silenced_stdout
 
 #: An asset counts as convex when its volume fills this fraction of its convex hull.
 CONVEX_VOLUME_RATIO = 0.97
@@ -41,19 +41,6 @@ def is_convex_enough(mesh: trimesh.Trimesh) -> bool:
     return float(mesh.volume) >= CONVEX_VOLUME_RATIO * float(mesh.convex_hull.volume)
 
 
-@contextlib.contextmanager
-def _silenced_stdout():
-    """V-HACD prints its progress from C to file descriptor 1; send it to /dev/null."""
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
-            yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
 def collision_mesh_path(asset: Asset, cache_dir: Path | None = None) -> Path:
     """Path of the cached collision OBJ of ``asset`` (NOCS frame), computing it if missing.
 
@@ -75,7 +62,7 @@ def collision_mesh_path(asset: Asset, cache_dir: Path | None = None) -> Path:
         else:
             src = Path(tmp) / "in.obj"
             asset.mesh.export(src)
-            with _silenced_stdout():
+            with silenced_stdout():
                 pybullet.vhacd(str(src), str(tmp_out), str(Path(tmp) / "log.txt"), **VHACD_SETTINGS)
             if not tmp_out.exists() or tmp_out.stat().st_size == 0:
                 raise RuntimeError(f"V-HACD produced no decomposition for asset {asset.asset_id} ({asset.source})")

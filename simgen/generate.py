@@ -113,12 +113,18 @@ def prepare_dataset(out: Path, recipe: Recipe, seed: int, cache_dir: Path | None
     assets = pool.all_assets()
     todo = [a for a in assets]
     if workers > 1 and len(todo) > 1:
-        with multiprocessing.get_context("spawn").Pool(workers) as p:
+        with multiprocessing.get_context("spawn").Pool(workers, initializer=_stdout_to_stderr) as p:
             list(tqdm(p.imap(_collision_task, [(a, cache_dir) for a in todo]), total=len(todo), desc="collision shapes", unit="mesh", leave=False))
     else:
         for a in tqdm(todo, desc="collision shapes", unit="mesh", leave=False):
             collision_mesh_path(a, cache_dir)
     return pool
+
+
+def _stdout_to_stderr() -> None:
+    """Worker processes print nothing on stdout (PyBullet's C code writes there on import),
+    so that a caller's stdout (e.g. a benchmark's JSON) stays clean."""
+    os.dup2(2, 1)
 
 
 def _collision_task(args) -> str:
@@ -133,7 +139,8 @@ _WORKER = None
 
 def _init_worker(recipe: Recipe, pool: AssetPool, seed: int, cache_dir, out: str, single_threaded: bool = False,
                  renderer: str = "pyrender") -> None:
-    if single_threaded:
+    if single_threaded:  # a pool worker process
+        _stdout_to_stderr()
         # One core per worker: keep Mesa's rasteriser and OpenMP (open3d) from oversubscribing.
         os.environ["LP_NUM_THREADS"] = "1"
         os.environ["OMP_NUM_THREADS"] = "1"

@@ -18,6 +18,7 @@ from pybullet_utils import bullet_client
 from simgen.assets.base import Asset
 from simgen.collision import collision_mesh_path
 from simgen.recipe import PhysicsConfig, TableConfig
+from simgen.stdio import silenced_stdout
 from simgen.scene import SceneObject
 from simgen.transforms import from_pos_quat, invert, make_transform, to_pos_quat
 
@@ -53,7 +54,8 @@ class PhysicsWorld:
         self.table = table
         self.config = config
         self.cache_dir = cache_dir
-        self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        with silenced_stdout():  # pybullet prints 'argv[0]=' on connect
+            self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         self.client.setGravity(0, 0, -9.81)
         self.client.setTimeStep(config.time_step)
         half = [table.size_x / 2, table.size_y / 2, table.thickness / 2]

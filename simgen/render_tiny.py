@@ -14,6 +14,7 @@ from simgen.assets.base import Asset
 from simgen.camera import Intrinsics
 from simgen.recipe import TableConfig
 from simgen.render import RenderedView
+from simgen.stdio import silenced_stdout
 from simgen.scene import Scene
 from simgen.transforms import OPENCV_TO_OPENGL, invert, to_pos_quat
 
@@ -41,7 +42,8 @@ class TinyDepthRenderer:
     def __init__(self, intrinsics: Intrinsics, table: TableConfig, znear: float = 0.05, zfar: float = 5.0):
         self.intrinsics = intrinsics
         self.znear, self.zfar = znear, zfar
-        self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        with silenced_stdout():  # pybullet prints 'argv[0]=' on connect
+            self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         # The same static table and floor as DepthRenderer, so both draw the same picture.
         for half, z in (((table.size_x / 2, table.size_y / 2, table.thickness / 2), -table.thickness / 2),
                         ((10.0, 10.0, 0.01), -table.floor_depth - 0.01)):
