@@ -30,6 +30,11 @@ Method (hypotheses batched as (H, N, 3) numpy arrays; one cKDTree per prior, bui
    nothing was observed, or is too large, pays). With the depth image (``estimate_view``),
    prior points behind a nearer observed surface are occluded, not missing, and cost nothing.
 
+Visibility of prior points (for the start placement, the cloud -> prior matching and the
+cost) is back-face culling with the prior's outward normals, estimated once per prior and
+oriented by visibility votes from many directions, followed by a point z-buffer: culling is
+what keeps thin parts apart (both faces of a laptop lid are never visible together).
+
 Distances and residuals are *surface* distances: the offset along the cloud normal, plus the
 tangential offset only beyond the point spacing of the sampled side. Plain point-to-point
 distances to a sparse point set are biased: a shrunken prior is denser, so it looks closer.
@@ -831,13 +836,13 @@ class IcpEstimator(PerViewEstimator):
         best = _distinct(np.argsort(cost, kind="stable"), R, t, s, cfg.top_k, symmetric)
         R, s, t = R[best], s[best], t[best]
         # Successive halving: a third of the iterations for all, the rest for the better half.
-        first = cfg.iterations // 3 if len(best) > 2 else 0
-        if first:
-            R, s, t = self._fine_icp(full, model, R, s, t, first, s_bounds, ctx)
+        warmup = cfg.iterations // 3 if len(best) > 2 else 0
+        if warmup:
+            R, s, t = self._fine_icp(full, model, R, s, t, warmup, s_bounds, ctx)
             cost = self._evaluate(full, model, R, s, t, ctx)["cost"]
             keep = np.argsort(cost, kind="stable")[: (len(best) + 1) // 2]
             R, s, t = R[keep], s[keep], t[keep]
-        R, s, t = self._fine_icp(full, model, R, s, t, cfg.iterations - first, s_bounds, ctx)
+        R, s, t = self._fine_icp(full, model, R, s, t, cfg.iterations - warmup, s_bounds, ctx)
         cost = self._evaluate(full, model, R, s, t, ctx)["cost"]
         i = int(np.argmin(cost))
         return IcpResult(rotation=R[i], translation=t[i], scale=float(s[i]), cost=float(cost[i]), costs=cost)
