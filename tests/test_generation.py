@@ -136,3 +136,18 @@ def test_priors_come_from_the_family_not_the_instances(clean_dataset, tmp_path, 
         assert np.array_equal(a, b)
         lo, hi = a.min(0), a.max(0)
         assert np.linalg.norm(hi - lo) == pytest.approx(1.0, abs=0.03), "prior in the NOCS frame"
+
+
+def test_several_views_per_scene(tmp_path, cache_dir):
+    recipe = tiny("single", camera__views=3)
+    generate_dataset(recipe, tmp_path / "mv", num_scenes=1, seed=4, workers=1, cache_dir=cache_dir, progress=False)
+    views = ObservationReader(tmp_path / "mv").scene(0).views
+    assert len(views) == 3
+    poses = [v.camera_to_world for v in views]
+    assert not np.allclose(poses[0], poses[1]), "each view draws its own camera pose"
+    gt = GroundTruthReader(tmp_path / "mv")
+    for v in range(3):
+        (g,) = gt.view(0, v)
+        # the same object seen from each camera: camera-frame poses agree with the world pose
+        world = np.asarray(poses[v], np.float64) @ np.r_[np.c_[g.rotation, g.translation], [[0, 0, 0, 1]]]
+        assert np.allclose(world, gt.scene_arrays(0)["nocs_to_world"][0], atol=1e-4)
