@@ -58,6 +58,7 @@ from scipy.spatial import cKDTree
 
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.geometry.rotation_group import icosahedral_group, rotation_angle
+from simgen.assets.library import farthest_point_sample
 
 
 @dataclasses.dataclass(frozen=True)
@@ -237,22 +238,6 @@ def _distinct(order, R, t, s, count: int, symmetric: bool, angle: float = np.rad
 
 
 # -- point-set helpers -----------------------------------------------------------------------
-
-
-def _farthest_point_indices(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Indices (min(count, N),) of a farthest-point subset of (N, 3) points, from a random start."""
-    n = len(points)
-    if count >= n:
-        return np.arange(n)
-    chosen = np.empty(count, dtype=np.int64)
-    chosen[0] = rng.integers(n)
-    d = points - points[chosen[0]]
-    dist = np.einsum("ij,ij->i", d, d)
-    for i in range(1, count):
-        chosen[i] = int(np.argmax(dist))
-        d = points - points[chosen[i]]
-        dist = np.minimum(dist, np.einsum("ij,ij->i", d, d))
-    return chosen
 
 
 def _median_spacing(tree: cKDTree, points: np.ndarray) -> float:
@@ -520,7 +505,7 @@ def _near_symmetries(prior: np.ndarray, tree: cKDTree, count: int, symmetric: bo
     """
     if count <= 0:
         return np.zeros((0, 3, 3)), np.zeros((0, 3))
-    S = prior[_farthest_point_indices(prior, sample, np.random.default_rng(0))]
+    S = prior[farthest_point_sample(prior, sample, np.random.default_rng(0))]
     R = icosahedral_group().rotations.copy()
     t = np.zeros((len(R), 3))
     for _ in range(iterations):
@@ -609,7 +594,7 @@ class IcpEstimator(PerViewEstimator):
             size = prior.max(axis=0) - prior.min(axis=0)
             spacing = _median_spacing(tree, prior)
             normals = _prior_normals(prior, tree, spacing)
-            sub_idx = _farthest_point_indices(prior, cfg.coarse_prior_points, np.random.default_rng(0))
+            sub_idx = farthest_point_sample(prior, cfg.coarse_prior_points, np.random.default_rng(0))
             sub = prior[sub_idx]
             sub_tree = cKDTree(sub)
             coarse = _PriorModel(sub, normals[sub_idx], sub_tree, size, _median_spacing(sub_tree, sub), E, tau)
@@ -805,7 +790,7 @@ class IcpEstimator(PerViewEstimator):
         s_bounds = (cfg.scale_bounds[0] * extent, upper * extent)
         centroid = P.mean(axis=0)
         full = self._cloud(P, N)
-        sub = _farthest_point_indices(P, cfg.coarse_points, rng)
+        sub = farthest_point_sample(P, cfg.coarse_points, rng)
         coarse = self._cloud(P[sub], N[sub])
 
         # Starts: the visible side of each rotated prior centred on the cloud centroid.
