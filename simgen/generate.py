@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import trimesh
 from tqdm import tqdm
 
 from simgen.assets.library import AssetPool, build_asset_pool, category_prior
@@ -93,8 +94,6 @@ def prepare_dataset(out: Path, recipe: Recipe, seed: int, cache_dir: Path | None
         if path.exists():
             continue
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0xD3E5E, k]))
-        import trimesh
-
         dense, _ = trimesh.sample.sample_surface(asset.mesh, recipe.observation.gt_dense_points, seed=int(rng.integers(2**31)))
         write_npz(
             path,
@@ -110,8 +109,7 @@ def prepare_dataset(out: Path, recipe: Recipe, seed: int, cache_dir: Path | None
                 "source": np.array(asset.source),
             },
         )
-    assets = pool.all_assets()
-    todo = [a for a in assets]
+    todo = pool.all_assets()
     if workers > 1 and len(todo) > 1:
         with multiprocessing.get_context("spawn").Pool(workers, initializer=_stdout_to_stderr) as p:
             list(tqdm(p.imap(_collision_task, [(a, cache_dir) for a in todo]), total=len(todo), desc="collision shapes", unit="mesh", leave=False))
