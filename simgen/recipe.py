@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Optional
 
 from simgen import CATEGORIES
+from simgen.camera import REAL275_CX, REAL275_CY, REAL275_FX, REAL275_FY
 from simgen.config import ConfigError, check_range, load_dataclass, load_yaml_mapping
 
 PLACEMENT_MODES = ("scatter", "packed", "pile")
@@ -101,10 +102,10 @@ class CameraConfig:
 
     width: int = 640
     height: int = 480
-    fx: float = 591.0125
-    fy: float = 590.16775
-    cx: float = 322.525
-    cy: float = 244.11084
+    fx: float = REAL275_FX
+    fy: float = REAL275_FY
+    cx: float = REAL275_CX
+    cy: float = REAL275_CY
     views: int = 1
     distance: tuple[float, float] = (0.6, 1.0)
     elevation_deg: tuple[float, float] = (30.0, 70.0)

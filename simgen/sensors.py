@@ -79,13 +79,15 @@ def apply_mask_noise(
     ids = [i for i in np.unique(instance_ids) if i != 0]
     masks = []
     for i in ids:
-        mask = instance_ids == i
+        clean = instance_ids == i
+        mask = clean
         radius = int(rng.integers(-max_pixels, max_pixels + 1))
         if radius > 0:
             mask = ndimage.binary_dilation(mask, structure=_disk(radius))
         elif radius < 0:
             mask = ndimage.binary_erosion(mask, structure=_disk(-radius))
-        order_depth = float(np.median(depth[instance_ids == i])) if np.any(depth[instance_ids == i] > 0) else np.inf
+        own_depth = depth[clean]
+        order_depth = float(np.median(own_depth)) if np.any(own_depth > 0) else np.inf
         masks.append((order_depth, i, mask))
     out = np.zeros_like(instance_ids)
     for _, i, mask in sorted(masks, key=lambda m: -m[0]):  # far first, near painted last

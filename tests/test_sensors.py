@@ -67,7 +67,12 @@ def test_mask_noise_nearer_instance_wins_overlap():
     ids[10:50, 10:30] = 1
     ids[10:50, 30:50] = 2
     depth = np.where(ids == 1, 0.5, 1.0).astype(np.float32)  # instance 1 is nearer
-    for seed in range(10):
+    checked = 0
+    for seed in range(40):
+        # apply_mask_noise draws one radius per instance, in increasing id order
+        r1, r2 = np.random.default_rng(seed).integers(-2, 3, size=2)
         out = apply_mask_noise(ids, depth, 2, np.random.default_rng(seed))
-        # instance 2 can never take pixels that were instance 1's unless 1 was eroded there
-        assert not np.any((out == 2) & (ids == 1) & (np.roll(ids, 3, axis=1) == 1) & (np.roll(ids, -3, axis=1) == 1))
+        if r1 >= 0 and r2 > 0:  # 1 keeps its pixels, 2 grows into them: the nearer must stay on top
+            assert np.all(out[ids == 1] == 1), f"seed {seed}: the farther mask covered the nearer one"
+            checked += 1
+    assert checked >= 3
