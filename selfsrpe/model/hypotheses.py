@@ -41,10 +41,19 @@ def chamfer_squared(posed: torch.Tensor, observed: torch.Tensor, observed_mask: 
         (K, H) distances; the sums run over the valid points only.
     """
     k, h, m, _ = posed.shape
+    # Distances do not change under a common shift; centring on the observation keeps the
+    # matmul form below from losing float32 precision to a large camera-frame offset.
+    weight = torch.ones(observed.shape[:2], dtype=observed.dtype, device=observed.device) if observed_mask is None \
+        else observed_mask.to(observed.dtype)
+    centre = (observed * weight[..., None]).sum(1) / weight.sum(1, keepdim=True).clamp_min(1.0)
+    observed = observed - centre[:, None]
+    posed = posed - centre[:, None, None]
     out = []
     for start in range(0, h, chunk):  # bounded memory: chunk x M x N distances at a time
         p = posed[:, start:start + chunk]
-        d = (p.unsqueeze(3) - observed[:, None, None]).pow(2).sum(-1)  # (K, h, M, N)
+        # |p - o|^2 by the matmul form (several times faster than broadcasting the differences).
+        d = (p.pow(2).sum(-1, keepdim=True) + observed.pow(2).sum(-1)[:, None, None, :]
+             - 2.0 * torch.einsum("khmi,kni->khmn", p, observed)).clamp_min(0.0)  # (K, h, M, N)
         if observed_mask is not None:
             d = d.masked_fill(~observed_mask[:, None, None, :], float("inf"))
         shape_to_obs = d.min(dim=3).values.sum(-1)

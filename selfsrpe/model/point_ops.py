@@ -23,8 +23,13 @@ def gather_points(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 
 
 def pairwise_sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """(B, N, M) squared distances between (B, N, 3) and (B, M, 3)."""
-    return (a.unsqueeze(2) - b.unsqueeze(1)).pow(2).sum(-1)
+    """(B, N, M) squared distances between (B, N, 3) and (B, M, 3).
+
+    Matmul form |a|^2 + |b|^2 - 2 a.b (several times faster on the CPU than broadcasting the
+    differences); clamped at 0 against round-off.
+    """
+    sq = a.pow(2).sum(-1, keepdim=True) + b.pow(2).sum(-1).unsqueeze(1) - 2.0 * torch.bmm(a, b.transpose(1, 2))
+    return sq.clamp_min(0.0)
 
 
 def farthest_point_sample(xyz: torch.Tensor, count: int, mask: torch.Tensor | None = None) -> torch.Tensor:

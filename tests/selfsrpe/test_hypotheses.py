@@ -23,7 +23,7 @@ def test_the_true_pair_wins_among_all_pairs():
                                         scales[k:k + 1, [j]])[0, 0] for k, (i, j) in enumerate(truth)])
     sel = select_hypotheses(shape, rotations, translations, scales, observed, pairing="all")
     assert [(int(a), int(b)) for a, b in zip(sel.pose_index, sel.scale_index)] == truth
-    assert torch.allclose(sel.distance, torch.zeros(2), atol=1e-9)
+    assert torch.allclose(sel.distance, torch.zeros(2), atol=1e-6)  # float32 matmul-form distances
     diag = select_hypotheses(shape, rotations, translations, scales, observed, pairing="diagonal")
     assert torch.equal(diag.pose_index, diag.scale_index)
 

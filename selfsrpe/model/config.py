@@ -1,0 +1,164 @@
+"""Typed configuration of the Self-SRPE network, defaults in one place, loadable from YAML.
+
+The defaults are a small model that trains on 2 CPU cores; every size scales up by
+configuration. ``AblationConfig`` holds the switches of the paper's ablation tables (Tab. 6-8):
+each named component can be turned off, and the point-sampling rule can be swapped.
+
+Lengths (``radii``) are in units of the observed cloud's RMS radius about its centroid (the
+encoder normalises each instance by its centroid and RMS radius, which keeps the features
+invariant to translation and lets one radius serve a can and a laptop alike); the ε-network's
+radii are in NOCS units (the canonical frame, bounding-box diagonal 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from simgen.config import ConfigError, load_dataclass, load_yaml_mapping
+
+SAMPLING_MODES = ("shape_guided", "fps", "random", "uniform")
+
+
+@dataclasses.dataclass(frozen=True)
+class AblationConfig:
+    """Switches for the paper's ablations; all True / "shape_guided" is the full method.
+
+    - radial_kernel_layer: the point convolution with radial kernels (invariant branch).
+    - scale_invariant_layer: the 3D scale-invariant graph convolution.
+    - group_layer: the SE(3) group convolution over group neighbours (the lifting convolution that
+      makes group features stays: without it there would be nothing to pose).
+    - se3_block: the whole SE(3) block; off, each stage is a plain PointNet++-style set abstraction
+      on relative coordinates and the group features are its features copied to every element.
+    - seed_points: the seed generator; off, prior features reach the observation by attention only.
+    - sampling: shape_guided (SGS) | fps | random | uniform (every other point in stored order).
+    - zero_convolution: off, the control branch's 1x1 convolutions start random, not at zero.
+    - trainable_copy: off, the latent enters the base ε-network's skips directly (no copy).
+    """
+
+    radial_kernel_layer: bool = True
+    scale_invariant_layer: bool = True
+    group_layer: bool = True
+    se3_block: bool = True
+    seed_points: bool = True
+    sampling: str = "shape_guided"
+    zero_convolution: bool = True
+    trainable_copy: bool = True
+
+    def __post_init__(self) -> None:
+        if self.sampling not in SAMPLING_MODES:
+            raise ConfigError(f"sampling: unknown mode {self.sampling!r}; accepted: {', '.join(SAMPLING_MODES)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EncoderConfig:
+    """The Prior-Aware Pyramid 3D Point Transformer.
+
+    channels: feature width d of F_l, F_r and of the group features (points x d x 60).
+    radii: ball radius r of each stage (one per stage; four stages in the paper).
+    neighbours: ball-query slots per neighbourhood domain.
+    kernel_points: radial kernel points per ball, the fixed centre included.
+    seed_neighbours: observed points averaged into each seed point (k of the seed generator).
+    embedding_neighbours: kNN patch size of the PointNet embeddings.
+    attention_heads: heads of the multi-head attention (channels must divide by it).
+    group_neighbours: group neighbours per element in the group convolution (EPN uses 12).
+    latent_channels: width of the shape/observation latent f.
+    head_channels: width of the pose and scale heads.
+    """
+
+    channels: int = 32
+    radii: tuple[float, ...] = (0.35, 0.5, 0.75, 1.1)
+    neighbours: int = 16
+    kernel_points: int = 8
+    seed_neighbours: int = 8
+    embedding_neighbours: int = 12
+    attention_heads: int = 4
+    group_neighbours: int = 12
+    latent_channels: int = 64
+    head_channels: int = 64
+
+    def __post_init__(self) -> None:
+        for name in ("channels", "neighbours", "kernel_points", "seed_neighbours", "embedding_neighbours",
+                     "attention_heads", "latent_channels", "head_channels"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"encoder.{name}: must be >= 1, got {getattr(self, name)}")
+        if not self.radii or any(r <= 0 for r in self.radii):
+            raise ConfigError(f"encoder.radii: need one positive radius per stage, got {list(self.radii)}")
+        if self.channels % self.attention_heads:
+            raise ConfigError(f"encoder.channels ({self.channels}) must be divisible by attention_heads "
+                              f"({self.attention_heads})")
+        if self.kernel_points < 2:
+            raise ConfigError(f"encoder.kernel_points: need the centre and at least one radial point, "
+                              f"got {self.kernel_points}")
+        if not 1 <= self.group_neighbours <= 59:
+            raise ConfigError(f"encoder.group_neighbours: must be in 1..59, got {self.group_neighbours}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DenoiserConfig:
+    """The ε-network (four down stages, four ORT-Deconv blocks, shared MLP head).
+
+    radii: per stage, NOCS units. downsampling: fps | uniform (the paper: plain downsampling, no SGS).
+    time_frequency_base: the sinusoidal timestep embedding uses frequencies base^(-i / (d/2)),
+    i = 0..d/2-1 (the transformer / DDPM convention). The paper prints 1 / 10^(i/d), whose
+    frequencies all lie in [0.32, 1] rad per step; set the base to 10 ** 0.5 to get that spread.
+    """
+
+    channels: int = 32
+    radii: tuple[float, ...] = (0.12, 0.18, 0.27, 0.4)
+    neighbours: int = 12
+    kernel_points: int = 6
+    time_channels: int = 32
+    time_frequency_base: float = 10000.0
+    downsampling: str = "fps"
+
+    def __post_init__(self) -> None:
+        if self.downsampling not in ("fps", "uniform"):
+            raise ConfigError(f"denoiser.downsampling: unknown mode {self.downsampling!r}; accepted: fps, uniform")
+        if not self.radii or any(r <= 0 for r in self.radii):
+            raise ConfigError(f"denoiser.radii: need one positive radius per stage, got {list(self.radii)}")
+        if self.kernel_points < 2:
+            raise ConfigError(f"denoiser.kernel_points: need at least 2, got {self.kernel_points}")
+        if self.time_channels % 2:
+            raise ConfigError(f"denoiser.time_channels must be even, got {self.time_channels}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Everything that defines a Self-SRPE network.
+
+    observed_points: points per observed instance fed to the encoder (resampled to this count).
+    prior_points: points of the category prior P_r. shape_points: M, points of the reconstructed
+    canonical shape. fast_steps: steps of the few-step (DDIM) sampler. pairing: "all" scores the
+    G x G pose/scale pairs of Eq. 14, "diagonal" only each element's own pair. selection_points:
+    the Chamfer distance of Eq. 13 is scored on farthest-point subsets of this many points of the
+    shape and of the observed cloud (3600 pairs x 256 x 256 points would cost seconds on a CPU);
+    0 scores on every point.
+    """
+
+    observed_points: int = 256
+    prior_points: int = 256
+    shape_points: int = 256
+    fast_steps: int = 10
+    pairing: str = "all"
+    selection_points: int = 64
+    encoder: EncoderConfig = EncoderConfig()
+    denoiser: DenoiserConfig = DenoiserConfig()
+    ablation: AblationConfig = AblationConfig()
+
+    def __post_init__(self) -> None:
+        if self.selection_points < 0:
+            raise ConfigError(f"selection_points: must be >= 0 (0 = every point), got {self.selection_points}")
+        for name in ("observed_points", "prior_points", "shape_points", "fast_steps"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        if self.pairing not in ("all", "diagonal"):
+            raise ConfigError(f"pairing: unknown {self.pairing!r}; accepted: all, diagonal")
+        stages = len(self.encoder.radii)
+        if self.observed_points < 2**stages:
+            raise ConfigError(f"observed_points ({self.observed_points}) too few for {stages} halving stages")
+
+
+def load_model_config(path: str | Path) -> ModelConfig:
+    """Read a ModelConfig from YAML; unknown keys are rejected with their dotted path."""
+    return load_dataclass(ModelConfig, load_yaml_mapping(path), str(path))

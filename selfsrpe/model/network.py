@@ -1,0 +1,188 @@
+"""The whole Self-SRPE network: encoder, latent, pose/scale hypotheses, diffusion shape decoder.
+
+Inputs are batched over the K observed instances of a scene (or of a training batch) with
+padding masks, so one forward pass handles every instance whatever its point count:
+
+- ``InstanceBatch.points`` (K, N, 3): partial clouds, camera frame, metres; ``normals`` (K, N, 3)
+  unit normals; ``mask`` (K, N) bool; ``priors`` (K, Nr, 3): category priors, NOCS frame.
+
+Each cloud is normalised by its centroid c and RMS radius e (``normalise_clouds``) before the
+encoder, so the features are invariant to translation and scale and one radius schedule fits
+every category. The pose head predicts rotations directly and translations / scales relative to
+(c, e); the reconstructed shape is in the NOCS frame; selection poses it by every hypothesis pair
+and keeps the pair closest to the observed cloud (Eq. 12-14).
+
+Training phases (Alg. 1): in ``pretrain`` the ε-network sees x_t and the prior only; after
+``start_refinement()`` it is wrapped by the ControlNet-style ``RefinedDenoiser`` conditioned on
+the latent f = MLP([max-pool F_4, mean of the prior features after the last stage]).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from selfsrpe.diffusion.sampler import initial_points, sample_ddim, sample_ddpm
+from selfsrpe.diffusion.schedule import VarianceSchedule
+from selfsrpe.model.config import ModelConfig
+from selfsrpe.model.denoiser import Denoiser, RefinedDenoiser
+from selfsrpe.model.embedding import masked_max, shared_mlp
+from selfsrpe.model.hypotheses import Selection, select_hypotheses
+from selfsrpe.model.point_ops import farthest_point_sample, gather_points
+from selfsrpe.model.pose_heads import PoseHypothesisHead, ScaleHypothesisHead
+from selfsrpe.model.transformer import EncoderOutput, PriorAwarePyramidTransformer
+
+
+@dataclasses.dataclass
+class InstanceBatch:
+    """K instances, padded: points (K, N, 3) m camera frame, normals (K, N, 3), mask (K, N), priors (K, Nr, 3)."""
+
+    points: torch.Tensor
+    normals: torch.Tensor
+    mask: torch.Tensor
+    priors: torch.Tensor
+
+    def __post_init__(self) -> None:
+        k, n, _ = self.points.shape
+        if self.normals.shape != self.points.shape or self.mask.shape != (k, n) or self.priors.shape[0] != k:
+            raise ValueError(f"inconsistent batch shapes: points {tuple(self.points.shape)}, normals "
+                             f"{tuple(self.normals.shape)}, mask {tuple(self.mask.shape)}, priors {tuple(self.priors.shape)}")
+        if k and not bool(self.mask.any(1).all()):
+            empty = torch.nonzero(~self.mask.any(1)).flatten().tolist()
+            raise ValueError(f"instances {empty} have no valid point")
+
+    @staticmethod
+    def from_clouds(clouds: Sequence[np.ndarray], normals: Sequence[np.ndarray], priors: Sequence[np.ndarray],
+                    num_points: int, rng: np.random.Generator) -> "InstanceBatch":
+        """Stack variable-size clouds: more than ``num_points`` are subsampled (without replacement,
+        from ``rng``), fewer are padded (mask False)."""
+        k = len(clouds)
+        points = np.zeros((k, num_points, 3), np.float32)
+        normal = np.zeros((k, num_points, 3), np.float32)
+        mask = np.zeros((k, num_points), bool)
+        for i, (cloud, nrm) in enumerate(zip(clouds, normals)):
+            if len(cloud) == 0:
+                raise ValueError(f"instance {i}: empty cloud")
+            pick = rng.choice(len(cloud), num_points, replace=False) if len(cloud) > num_points else np.arange(len(cloud))
+            points[i, :len(pick)], normal[i, :len(pick)], mask[i, :len(pick)] = cloud[pick], nrm[pick], True
+        return InstanceBatch(torch.from_numpy(points), torch.from_numpy(normal), torch.from_numpy(mask),
+                             torch.as_tensor(np.stack(priors), dtype=torch.float32))
+
+
+def normalise_clouds(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(K, N, 3) clouds -> centred clouds divided by their RMS radius, centroids (K, 3), radii (K,)."""
+    w = mask.to(points.dtype)[..., None]
+    centroid = (points * w).sum(1) / w.sum(1).clamp_min(1.0)
+    centred = (points - centroid[:, None]) * w
+    extent = (centred.pow(2).sum(-1).sum(1) / w.sum((1, 2)).clamp_min(1.0)).sqrt().clamp_min(1e-6)
+    return centred / extent[:, None, None], centroid, extent
+
+
+@dataclasses.dataclass
+class Hypotheses:
+    """Per instance and group element: rotations (K, G, 3, 3), translations (K, G, 3) m, scales (K, G) m."""
+
+    rotations: torch.Tensor
+    translations: torch.Tensor
+    scales: torch.Tensor
+
+
+@dataclasses.dataclass
+class Estimate:
+    """The network's answer per instance: the selected hypotheses and the canonical shape (K, M, 3)."""
+
+    rotation: torch.Tensor
+    translation: torch.Tensor
+    scale: torch.Tensor
+    shape: torch.Tensor
+    selection: Selection
+
+
+class SelfSRPE(nn.Module):
+    """Encoder + latent + pose/scale heads + ε-network (+ control branch once refining)."""
+
+    def __init__(self, config: ModelConfig = ModelConfig()):
+        super().__init__()
+        self.config = config
+        enc, c = config.encoder, config.encoder.channels
+        self.encoder = PriorAwarePyramidTransformer(enc, config.ablation)
+        self.pose_head = PoseHypothesisHead(c, enc.head_channels)
+        self.scale_head = ScaleHypothesisHead(c, enc.head_channels, enc.head_channels)
+        self.latent = shared_mlp([2 * c, enc.latent_channels, enc.latent_channels], final_activation=False)
+        self.denoiser = Denoiser(config.denoiser, config.ablation)
+        self.refined: RefinedDenoiser | None = None
+        self.schedule = VarianceSchedule()
+
+    @property
+    def phase(self) -> str:
+        return "pretrain" if self.refined is None else "refine"
+
+    def start_refinement(self) -> None:
+        """Lock the pretrained ε-network behind a zero-initialised control branch (Sec. 3.5)."""
+        if self.refined is not None:
+            raise RuntimeError("refinement already started")
+        self.refined = RefinedDenoiser(self.denoiser, self.config.encoder.latent_channels, self.config.ablation)
+
+    def encode(self, batch: InstanceBatch, generator: torch.Generator | None = None
+               ) -> tuple[EncoderOutput, torch.Tensor, torch.Tensor]:
+        """The pyramid's output for the batch, plus the clouds' centroids (K, 3) and RMS radii (K,)."""
+        xyz, centroid, extent = normalise_clouds(batch.points, batch.mask)
+        return self.encoder(xyz, batch.normals, batch.mask, batch.priors, generator), centroid, extent
+
+    def latent_code(self, encoded: EncoderOutput) -> torch.Tensor:
+        """The shape/observation latent f (K, latent_channels) from F_4 and the final prior features."""
+        last = encoded.stages[-1]
+        pooled = masked_max(last.features, last.mask[..., None], dim=1)
+        return self.latent(torch.cat([pooled, last.prior_features.mean(1)], -1))
+
+    def hypotheses(self, encoded: EncoderOutput, centroid: torch.Tensor, extent: torch.Tensor) -> Hypotheses:
+        """One (R, t, s) per group element from the last stage's group and invariant features."""
+        last = encoded.stages[-1]
+        pose = self.pose_head(last.group_features, last.mask, centroid, extent)
+        scales = self.scale_head(last.features, last.mask, pose.pose_features, extent)
+        return Hypotheses(rotations=pose.rotations, translations=pose.translations, scales=scales)
+
+    def epsilon(self, x_t: torch.Tensor, t: torch.Tensor, priors: torch.Tensor,
+                latent: torch.Tensor | None = None) -> torch.Tensor:
+        """eps_theta(x_t, [f,] P_r, t): the pretrained network, or the refined one given a latent."""
+        if self.refined is None or latent is None:
+            return self.denoiser(x_t, priors, t)
+        return self.refined(x_t, priors, t, latent)
+
+    @torch.no_grad()
+    def reconstruct(self, priors: torch.Tensor, latent: torch.Tensor | None = None, sampler: str = "fast",
+                    generator: torch.Generator | None = None) -> torch.Tensor:
+        """(K, M, 3) canonical shapes (NOCS frame) by reverse diffusion with the priors held fixed.
+
+        ``sampler``: "full" (the T-step DDPM of Alg. 2) or "fast" (DDIM, ``config.fast_steps``).
+        """
+        x_T = initial_points(self.schedule, priors, self.config.shape_points, "prior", generator)
+        eps_fn = lambda x, t: self.epsilon(x, t, priors, latent)  # noqa: E731
+        if sampler == "full":
+            return sample_ddpm(self.schedule, eps_fn, x_T, generator)
+        if sampler == "fast":
+            return sample_ddim(self.schedule, eps_fn, x_T, self.config.fast_steps)
+        raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
+
+    @torch.no_grad()
+    def estimate(self, batch: InstanceBatch, sampler: str = "fast", generator: torch.Generator | None = None
+                 ) -> Estimate:
+        """Alg. 2: reconstruct the canonical shapes, then pick each instance's best (pose, scale) pair."""
+        encoded, centroid, extent = self.encode(batch, generator)
+        hyp = self.hypotheses(encoded, centroid, extent)
+        latent = self.latent_code(encoded) if self.refined is not None else None
+        shapes = self.reconstruct(batch.priors, latent, sampler, generator)
+        scored_shapes, observed, observed_mask = shapes, batch.points, batch.mask
+        if self.config.selection_points:
+            n = self.config.selection_points
+            scored_shapes = gather_points(shapes, farthest_point_sample(shapes, min(n, shapes.shape[1])))
+            keep = farthest_point_sample(batch.points, min(n, batch.points.shape[1]), batch.mask)
+            observed, observed_mask = gather_points(batch.points, keep), gather_points(batch.mask, keep)
+        selection = select_hypotheses(scored_shapes, hyp.rotations, hyp.translations, hyp.scales, observed,
+                                      observed_mask, pairing=self.config.pairing)
+        return Estimate(rotation=selection.rotation, translation=selection.translation, scale=selection.scale,
+                        shape=shapes, selection=selection)
