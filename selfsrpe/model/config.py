@@ -98,15 +98,16 @@ class EncoderConfig:
 class DenoiserConfig:
     """The ε-network (four down stages, four ORT-Deconv blocks, shared MLP head).
 
-    radii: per stage, NOCS units. downsampling: fps | uniform (the paper: plain downsampling, no SGS).
+    radii: per stage, NOCS units; large enough that balls around x_t at high noise (std ~1) still
+    hold points of the prior or of x. downsampling: fps | uniform (the paper: plain downsampling, no SGS).
     time_frequency_base: the sinusoidal timestep embedding uses frequencies base^(-i / (d/2)),
     i = 0..d/2-1 (the transformer / DDPM convention). The paper prints 1 / 10^(i/d), whose
     frequencies all lie in [0.32, 1] rad per step; set the base to 10 ** 0.5 to get that spread.
     """
 
     channels: int = 32
-    radii: tuple[float, ...] = (0.12, 0.18, 0.27, 0.4)
-    neighbours: int = 12
+    radii: tuple[float, ...] = (0.2, 0.3, 0.45, 0.7)
+    neighbours: int = 16
     kernel_points: int = 6
     time_channels: int = 32
     time_frequency_base: float = 10000.0

@@ -90,13 +90,24 @@ class DownStage(nn.Module):
             return farthest_point_sample(xyz, count)
         return uniform_sample(_all_valid(xyz), count)
 
+    def drop_prior_update(self) -> None:
+        """Remove the layers that update the prior features (for a stage whose output prior
+        features nobody reads: the control copy's last stage), so every parameter left learns."""
+        self.block.seed_branch = False
+        for name in ("seed_radial", "seed_graph", "seed_fuse", "seed_abstraction"):
+            if hasattr(self.block, name):
+                delattr(self.block, name)
+        del self.prior_norm, self.prior_ff
+
     def forward(self, level: Level, prior_xyz: torch.Tensor, time: torch.Tensor, kept: torch.Tensor) -> Level:
         centres = gather_points(level.xyz, kept)
         centre_features = gather_points(level.features, kept) + self.time(time)[:, None]
         out_c, out_p, _ = self.block(centres, centre_features, level.xyz, level.features, _all_valid(level.xyz),
                                      prior_xyz, level.prior_features)
+        prior = self.prior_ff(self.prior_norm(level.prior_features + out_p)) if self.block.seed_branch \
+            else level.prior_features
         return Level(xyz=centres, features=self.centre_ff(self.centre_norm(centre_features + out_c)),
-                     prior_features=self.prior_ff(self.prior_norm(level.prior_features + out_p)))
+                     prior_features=prior)
 
 
 def interpolate(coarse_xyz: torch.Tensor, coarse_features: torch.Tensor, fine_xyz: torch.Tensor) -> torch.Tensor:
@@ -115,7 +126,8 @@ class DeconvStage(nn.Module):
         c = config.channels
         self.fuse = shared_mlp([2 * c, c])
         self.time = nn.Linear(c, c)
-        self.block = SE3Block(c, radius, config.neighbours, config.kernel_points, ablation, group_branch=False)
+        self.block = SE3Block(c, radius, config.neighbours, config.kernel_points, ablation, group_branch=False,
+                              seed_branch=False)
         self.norm, self.ff = nn.LayerNorm(c), FeedForward(c)
 
     def forward(self, coarse: Level, skip: Level, prior_xyz: torch.Tensor, time: torch.Tensor) -> Level:
@@ -209,6 +221,7 @@ class RefinedDenoiser(nn.Module):
             for p in base.parameters():
                 p.requires_grad_(False)
             self.copy = copy.deepcopy(base.down)
+            self.copy[-1].drop_prior_update()  # only the copy's point features join the skips
             for p in self.copy.parameters():
                 p.requires_grad_(True)
             self.residual_out = nn.ModuleList(_one_by_one(c, c, zero) for _ in base.down)

@@ -74,7 +74,7 @@ class GroupLiftingPointConv(nn.Module):
         # tensor (30x faster on the CPU); the clamp absorbs the tiny negative round-off.
         sq = (rel.pow(2).sum(-1)[..., None, None] + kernels.pow(2).sum(-1)
               - 2.0 * torch.einsum("bmki,gpi->bmkgp", rel, kernels))
-        d = sq.clamp_min(0.0).sqrt()  # (B, M, k, G, P)
+        d = (sq.clamp_min(0.0) + 1e-12).sqrt()  # (B, M, k, G, P); +1e-12: finite gradient at d = 0
         corr = torch.relu(1.0 - d / self.sigma)
         if neighbour_mask is not None:
             corr = corr * neighbour_mask[..., None, None]

@@ -95,7 +95,7 @@ class RadialKernelPointConv(nn.Module):
         rel = neighbour_xyz - centres.unsqueeze(2)  # (B, M, k, 3)
         sq = (rel.pow(2).sum(-1, keepdim=True) + kernels.offsets.pow(2).sum(-1).unsqueeze(2)
               - 2.0 * torch.einsum("bmni,bmki->bmnk", rel, kernels.offsets))
-        d = sq.clamp_min(0.0).sqrt()  # (B, M, k, K); matmul form, as in group_layers
+        d = (sq.clamp_min(0.0) + 1e-12).sqrt()  # (B, M, k, K); matmul form and gradient guard as in group_layers
         kernel_valid = torch.cat([torch.ones_like(kernels.mask[..., :1]), kernels.mask], dim=-1)
         corr = torch.relu(1.0 - d / self.sigma) * neighbour_mask[..., None] * kernel_valid[:, :, None, :]
         k = kernel_valid.shape[-1]

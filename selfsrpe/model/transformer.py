@@ -96,34 +96,39 @@ def generate_seeds(xyz: torch.Tensor, features: torch.Tensor, mask: torch.Tensor
 class SE3Block(nn.Module):
     """Radial-kernel point conv + scale-invariant graph conv (+ the group branch), per the switches.
 
-    ``group_branch=False`` is the ORT-Deconv variant of the ε-network. With
+    ``group_branch=False`` is the ORT-Deconv variant of the ε-network; ``seed_branch=False`` skips
+    the update of the seed (prior) features over N1 where nothing reads it. With
     ``ablation.se3_block`` off the block is a PointNet++-style set abstraction on relative
     coordinates and the group features (if asked for) are its features copied to every element.
     """
 
     def __init__(self, channels: int, radius: float, neighbours: int, kernel_points: int,
-                 ablation: AblationConfig, group_branch: bool, group_neighbours: int = 12):
+                 ablation: AblationConfig, group_branch: bool, group_neighbours: int = 12, seed_branch: bool = True):
         super().__init__()
         self.radius, self.neighbours, self.kernel_points = radius, neighbours, kernel_points
-        self.ablation, self.group_branch = ablation, group_branch
+        self.ablation, self.group_branch, self.seed_branch = ablation, group_branch, seed_branch
         c = channels
         if not ablation.se3_block:
             self.centre_abstraction = shared_mlp([c + 3, c, c])
-            self.seed_abstraction = shared_mlp([c + 3, c, c])
+            if seed_branch:
+                self.seed_abstraction = shared_mlp([c + 3, c, c])
             return
         parts = 1 + ablation.radial_kernel_layer + ablation.scale_invariant_layer + group_branch
         if ablation.radial_kernel_layer:
             self.centre_radial = RadialKernelPointConv(c, c, kernel_points, radius)
-            self.seed_radial = RadialKernelPointConv(c, c, kernel_points, radius)
+            if seed_branch:
+                self.seed_radial = RadialKernelPointConv(c, c, kernel_points, radius)
         if ablation.scale_invariant_layer:
             self.centre_graph = ScaleInvariantGraphConv(c, c)
-            self.seed_graph = ScaleInvariantGraphConv(c, c)
+            if seed_branch:
+                self.seed_graph = ScaleInvariantGraphConv(c, c)
         if group_branch:
             self.lifting = GroupLiftingPointConv(c, c, radius)
             if ablation.group_layer:
                 self.group_conv = GroupConv(c, c, group_neighbours)
         self.centre_fuse = shared_mlp([parts * c, c], final_activation=False)
-        self.seed_fuse = shared_mlp([(parts - group_branch) * c, c], final_activation=False)
+        if seed_branch:
+            self.seed_fuse = shared_mlp([(parts - group_branch) * c, c], final_activation=False)
 
     def _invariant(self, which: str, centres, centre_features, hood: Neighbourhood) -> list[torch.Tensor]:
         out = []
@@ -152,14 +157,16 @@ class SE3Block(nn.Module):
         idx4, mask4 = ball_neighbours(centres, points, self.radius, self.neighbours, point_mask)
         n4 = Neighbourhood.gather(points, point_features, idx4, mask4)
         n3 = n4
+        update_seeds = seeds is not None and self.seed_branch
         if seeds is not None:
             idx2, mask2 = ball_neighbours(centres, seeds, self.radius, self.neighbours)
             n3 = n4.union(Neighbourhood.gather(seeds, seed_features, idx2, mask2))
+        if update_seeds:
             idx1, mask1 = ball_neighbours(seeds, points, self.radius, self.neighbours, point_mask)
             n1 = Neighbourhood.gather(points, point_features, idx1, mask1)
         if not self.ablation.se3_block:
             centre_out = self._abstraction(self.centre_abstraction, centres, n3)
-            seed_out = seed_features if seeds is None else self._abstraction(self.seed_abstraction, seeds, n1)
+            seed_out = self._abstraction(self.seed_abstraction, seeds, n1) if update_seeds else seed_features
             group = centre_out.unsqueeze(-1).expand(-1, -1, -1, GROUP_ORDER) if self.group_branch else None
             return centre_out, seed_out, group
         parts = [centre_features] + self._invariant("centre", centres, centre_features, n3)
@@ -170,7 +177,7 @@ class SE3Block(nn.Module):
                 group = torch.relu(self.group_conv(group))
             parts.append(group.max(dim=-1).values)  # invariant: max over the group axis
         centre_out = self.centre_fuse(torch.cat(parts, -1))
-        if seeds is None:  # no seed points: the prior has no place in the observed frame to convolve over
+        if not update_seeds:  # no seed points (nothing to convolve the prior over) or no seed branch
             seed_out = seed_features
         else:
             seed_out = self.seed_fuse(torch.cat([seed_features] + self._invariant("seed", seeds, seed_features, n1), -1))

@@ -13,7 +13,7 @@ TINY = ModelConfig(
     observed_points=64, prior_points=32, shape_points=32, fast_steps=3, selection_points=16,
     encoder=EncoderConfig(channels=8, radii=(0.6, 0.8, 1.1, 1.5), neighbours=8, kernel_points=5, seed_neighbours=4,
                           embedding_neighbours=6, attention_heads=2, latent_channels=8, head_channels=8),
-    denoiser=DenoiserConfig(channels=8, radii=(0.2, 0.3, 0.45, 0.6), neighbours=6, kernel_points=4, time_channels=8),
+    denoiser=DenoiserConfig(channels=8, radii=(0.5, 0.7, 0.9, 1.2), neighbours=6, kernel_points=4, time_channels=8),
 )
 
 

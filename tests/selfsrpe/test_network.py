@@ -1,0 +1,165 @@
+"""The whole network: ControlNet-style refinement starts exactly at the pretrained model, every
+parameter learns, the samplers leave the prior untouched, every ablation runs, configs load."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from selfsrpe.diffusion.sampler import ddpm_step, initial_points
+from selfsrpe.model.config import ConfigError, load_model_config
+from selfsrpe.model.denoiser import sinusoidal_embedding
+from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
+from selfsrpe.model.network import SelfSRPE
+
+from model_fixtures import TINY, random_batch, tiny
+
+
+def _inputs(seed=0, k=2):
+    g = torch.Generator().manual_seed(seed)
+    x_t = torch.randn(k, TINY.shape_points, 3, generator=g) * 0.3
+    priors = torch.rand(k, TINY.prior_points, 3, generator=g) - 0.5
+    return x_t, priors, torch.tensor([3, 71])[:k]
+
+
+@pytest.mark.parametrize("ablation", [{}, {"trainable_copy": False}])
+def test_refined_model_equals_the_pretrained_one_at_initialisation(ablation):
+    torch.manual_seed(0)
+    model = SelfSRPE(tiny(**ablation)).eval()
+    x_t, priors, t = _inputs()
+    latent = torch.randn(2, TINY.encoder.latent_channels)
+    before = model.epsilon(x_t, t, priors)
+    model.start_refinement()
+    assert model.phase == "refine"
+    assert torch.equal(model.epsilon(x_t, t, priors, latent), before)
+
+
+def test_without_zero_convolution_the_refined_model_starts_elsewhere():
+    torch.manual_seed(0)
+    model = SelfSRPE(tiny(zero_convolution=False)).eval()
+    x_t, priors, t = _inputs()
+    before = model.epsilon(x_t, t, priors)
+    model.start_refinement()
+    assert not torch.allclose(model.epsilon(x_t, t, priors, torch.randn(2, TINY.encoder.latent_channels)), before)
+
+
+def test_refinement_locks_the_base_and_trains_a_copy():
+    model = SelfSRPE(TINY)
+    model.start_refinement()
+    assert not any(p.requires_grad for p in model.denoiser.parameters())
+    assert all(p.requires_grad for p in model.refined.copy.parameters())
+    base = dict(model.denoiser.down.named_parameters())
+    for name, p in model.refined.copy.named_parameters():
+        assert torch.equal(p, base[name]) and p.data_ptr() != base[name].data_ptr()
+    with pytest.raises(RuntimeError, match="already"):
+        model.start_refinement()
+
+
+def _training_loss(model, batch, latent_used):
+    encoded, centroid, extent = model.encode(batch)
+    hyp = model.hypotheses(encoded, centroid, extent)
+    latent = model.latent_code(encoded) if latent_used else None
+    g = torch.Generator().manual_seed(0)
+    t = model.schedule.sample_timesteps(batch.priors.shape[0], g)
+    noise = torch.randn(batch.priors.shape[0], TINY.shape_points, 3, generator=g)
+    x0 = batch.priors[:, :TINY.shape_points]
+    eps = model.epsilon(model.schedule.q_sample(x0, t, noise), t, batch.priors, latent)
+    posed = pose_shapes(x0[:, :16], hyp.rotations, hyp.translations, hyp.scales)
+    return (eps - noise).pow(2).mean() + chamfer_squared(posed, batch.points, batch.mask).min(1).values.mean()
+
+
+def test_gradients_reach_every_parameter_in_both_phases():
+    torch.manual_seed(0)
+    model = SelfSRPE(TINY)
+    batch = random_batch(dtype=torch.float32, valid=[64, 50])
+    _training_loss(model, batch, latent_used=False).backward()
+    missing = {n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0}
+    # Before refining nothing reads the latent, nor the prior features that the last stage updates.
+    last = f"encoder.stages.{len(TINY.encoder.radii) - 1}."
+    unused = {n for n, _ in model.named_parameters() if n.startswith("latent.") or any(
+        n.startswith(last + part) for part in ("block.seed_", "attention.", "prior_norm.", "prior_ff."))}
+    assert missing == unused, sorted(missing ^ unused)
+    model.zero_grad(set_to_none=True)
+    model.start_refinement()
+    with torch.no_grad():  # zero convolutions block gradients upstream until they move: move them
+        for name, p in model.refined.named_parameters():
+            if "latent_in" in name or "residual_out" in name:
+                p.normal_(0.0, 0.1)
+    _training_loss(model, batch, latent_used=True).backward()
+    trainable = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    assert {n.split(".")[0] for n, _ in trainable} == {"encoder", "pose_head", "scale_head", "latent", "refined"}
+    missing = [n for n, p in trainable if p.grad is None or not p.grad.abs().sum() > 0]
+    assert missing == [], missing
+
+
+@pytest.mark.parametrize("ablation", [
+    {"radial_kernel_layer": False}, {"scale_invariant_layer": False}, {"group_layer": False},
+    {"se3_block": False}, {"seed_points": False}, {"sampling": "random"},
+    {"radial_kernel_layer": False, "scale_invariant_layer": False},
+])
+def test_every_ablation_trains_and_infers(ablation):
+    torch.manual_seed(0)
+    model = SelfSRPE(tiny(**ablation))
+    batch = random_batch(dtype=torch.float32, valid=[64, 37])
+    _training_loss(model, batch, latent_used=False).backward()
+    model.start_refinement()
+    est = model.eval().estimate(batch, generator=torch.Generator().manual_seed(0))
+    assert torch.isfinite(est.shape).all() and est.shape.shape == (2, TINY.shape_points, 3)
+
+
+def test_a_reverse_step_and_both_samplers_keep_the_prior_untouched():
+    torch.manual_seed(0)
+    model = SelfSRPE(TINY).eval()
+    model.start_refinement()
+    _, priors, _ = _inputs()
+    kept = priors.clone()
+    latent = torch.randn(2, TINY.encoder.latent_channels)
+    g = torch.Generator().manual_seed(0)
+    x_T = initial_points(model.schedule, priors, TINY.shape_points, "prior", g)
+    x = ddpm_step(model.schedule, lambda x, t: model.epsilon(x, t, priors, latent), x_T, 100, g)
+    assert x.shape == x_T.shape and torch.isfinite(x).all() and not torch.equal(x, x_T)
+    for sampler in ("full", "fast"):
+        shapes = model.reconstruct(priors, latent, sampler, torch.Generator().manual_seed(1))
+        assert shapes.shape == (2, TINY.shape_points, 3) and torch.isfinite(shapes).all()
+    assert torch.equal(priors, kept)
+    with pytest.raises(ValueError, match="accepted: full, fast"):
+        model.reconstruct(priors, latent, "slow")
+
+
+def test_estimate_picks_the_pair_with_the_smallest_chamfer_distance():
+    torch.manual_seed(0)
+    model = SelfSRPE(dataclasses.replace(TINY, selection_points=0)).eval()
+    batch = random_batch(dtype=torch.float32, valid=[64, 30])
+    est = model.estimate(batch, generator=torch.Generator().manual_seed(0))
+    encoded, c, e = model.encode(batch)
+    hyp = model.hypotheses(encoded, c, e)
+    g = hyp.rotations.shape[1]
+    pi, si = torch.arange(g).repeat_interleave(g), torch.arange(g).repeat(g)
+    d = chamfer_squared(pose_shapes(est.shape, hyp.rotations[:, pi], hyp.translations[:, pi], hyp.scales[:, si]),
+                        batch.points, batch.mask)
+    assert torch.allclose(est.selection.distance, d.min(1).values)
+    assert torch.allclose(est.rotation, hyp.rotations[torch.arange(2), est.selection.pose_index])
+
+
+def test_timestep_embedding_distinguishes_timesteps():
+    emb = sinusoidal_embedding(torch.arange(1, 101), 32)
+    assert emb.shape == (100, 32)
+    assert torch.cdist(emb, emb).add(torch.eye(100) * 10).min() > 0.05
+
+
+def test_model_config_from_yaml(tmp_path):
+    path = tmp_path / "model.yaml"
+    path.write_text("observed_points: 128\nencoder:\n  channels: 16\n  radii: [0.4, 0.6, 0.9, 1.2]\n"
+                    "ablation:\n  sampling: fps\n  group_layer: false\n")
+    cfg = load_model_config(path)
+    assert cfg.observed_points == 128 and cfg.encoder.channels == 16 and cfg.ablation.sampling == "fps"
+    assert not cfg.ablation.group_layer and cfg.encoder.radii == (0.4, 0.6, 0.9, 1.2)
+    path.write_text("encoder:\n  chanels: 16\n")
+    with pytest.raises(ConfigError, match=r"encoder: unknown key 'chanels'"):
+        load_model_config(path)
+    path.write_text("ablation:\n  sampling: grid\n")
+    with pytest.raises(ConfigError, match="accepted: shape_guided, fps, random, uniform"):
+        load_model_config(path)
+    path.write_text("encoder:\n  channels: 30\n  attention_heads: 4\n")
+    with pytest.raises(ConfigError, match="divisible"):
+        load_model_config(path)
