@@ -148,9 +148,18 @@ class SelfSRPE(nn.Module):
 
     def epsilon(self, x_t: torch.Tensor, t: torch.Tensor, priors: torch.Tensor,
                 latent: torch.Tensor | None = None) -> torch.Tensor:
-        """eps_theta(x_t, [f,] P_r, t): the pretrained network, or the refined one given a latent."""
-        if self.refined is None or latent is None:
+        """eps_theta(x_t, [f,] P_r, t): the pretrained network before refinement, the refined one after.
+
+        After ``start_refinement()`` the latent is required (the locked pretrained network stays
+        reachable as ``self.denoiser``); before it, passing one is an error, since nothing reads it.
+        """
+        if self.refined is None:
+            if latent is not None:
+                raise ValueError("a latent was given but refinement has not started (call start_refinement())")
             return self.denoiser(x_t, priors, t)
+        if latent is None:
+            raise ValueError("refinement started: pass the latent f (model.latent_code(encoded)); "
+                             "model.denoiser is the locked pretrained network")
         return self.refined(x_t, priors, t, latent)
 
     @torch.no_grad()
@@ -165,7 +174,7 @@ class SelfSRPE(nn.Module):
         if sampler == "full":
             return sample_ddpm(self.schedule, eps_fn, x_T, generator)
         if sampler == "fast":
-            return sample_ddim(self.schedule, eps_fn, x_T, self.config.fast_steps)
+            return sample_ddim(self.schedule, eps_fn, x_T, self.config.fast_steps, generator=generator)
         raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
 
     @torch.no_grad()

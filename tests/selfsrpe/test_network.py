@@ -32,6 +32,8 @@ def test_refined_model_equals_the_pretrained_one_at_initialisation(ablation):
     model.start_refinement()
     assert model.phase == "refine"
     assert torch.equal(model.epsilon(x_t, t, priors, latent), before)
+    with pytest.raises(ValueError, match="pass the latent"):
+        model.epsilon(x_t, t, priors)
 
 
 def test_without_zero_convolution_the_refined_model_starts_elsewhere():

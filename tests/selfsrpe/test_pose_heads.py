@@ -79,7 +79,7 @@ def test_left_translation_equivariance_of_rotations_translations_and_scales(h):
     pose, scale = _heads()
     feats, inv, mask, centroid, extent = _inputs()
     perm = left_translation_permutation(h)
-    assert torch.equal(perm, torch.as_tensor(icosahedral_group().table[icosahedral_group().inverse[h]]))
+    assert torch.equal(perm, torch.as_tensor(icosahedral_group().table[icosahedral_group().inverse[h]].copy()))
     hyp, s = _run(pose, scale, feats, inv, mask, centroid, extent)
     # Rotated input: group axis left-translated, invariant features unchanged, centroid moved
     # (rotation about an arbitrary point), extent unchanged.
