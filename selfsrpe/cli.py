@@ -23,7 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     e = sub.add_parser("evaluate", help="score an estimator on a simgen dataset")
     e.add_argument("--data", required=True, help="simgen dataset folder")
-    e.add_argument("--estimator", required=True, help="oracle | centroid | icp | folder of a trained run")
+    e.add_argument("--estimator", required=True, help="oracle | centroid | icp | a Self-SRPE checkpoint (.pt) or run folder holding model.pt")
     e.add_argument("--out", required=True, help="report folder")
     e.add_argument("--max-scenes", type=int, help="only the first N scenes")
     e.add_argument("--overlays", type=int, default=3, help="scenes to draw boxes and shapes for")

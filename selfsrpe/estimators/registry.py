@@ -10,7 +10,8 @@ BASELINES = ("oracle", "centroid", "icp")
 
 
 def make_estimator(name: str, data_dir: str | Path | None = None, seed: int = 0):
-    """``oracle`` (needs the dataset's ground truth), ``centroid``, ``icp``, or a trained run dir."""
+    """``oracle`` (needs the dataset's ground truth), ``centroid``, ``icp``, or a Self-SRPE checkpoint
+    (a ``.pt`` file from ``selfsrpe.model.checkpoint`` or a run folder holding ``model.pt``)."""
     if name == "oracle":
         if data_dir is None:
             raise ValueError("the oracle estimator needs the dataset folder (it reads ground truth)")
@@ -27,7 +28,8 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int = 0)
         return IcpEstimator(seed=seed)
     path = Path(name)
     if path.exists():
-        raise NotImplementedError(
-            f"{path}: trained Self-SRPE runs are not available yet (the network and its training are later issues)"
-        )
-    raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)} or the folder of a trained run")
+        from selfsrpe.estimators.network import NetworkEstimator
+
+        return NetworkEstimator.from_checkpoint(path, seed=seed)
+    raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
+                     "or the folder of a run holding model.pt")

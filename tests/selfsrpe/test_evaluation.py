@@ -82,3 +82,35 @@ def test_cli_writes_the_report(clean_dataset, tmp_path, capsys):
 def test_unknown_estimator_is_named(clean_dataset, tmp_path, capsys):
     assert main(["evaluate", "--data", str(clean_dataset), "--estimator", "magic", "--out", str(tmp_path)]) == 2
     assert "magic" in capsys.readouterr().err
+
+
+def test_a_network_checkpoint_is_an_estimator_that_needs_no_ground_truth(clean_dataset, tmp_path, capsys):
+    import torch
+
+    from selfsrpe.estimators.network import NetworkEstimator
+    from selfsrpe.model.checkpoint import save_checkpoint
+    from selfsrpe.model.network import SelfSRPE
+    from model_fixtures import TINY
+
+    torch.manual_seed(0)
+    run = tmp_path / "run"
+    save_checkpoint(SelfSRPE(TINY), run / "model.pt")
+    obs_only = tmp_path / "obs_only"
+    shutil.copytree(clean_dataset, obs_only)
+    shutil.rmtree(obs_only / layout.GROUND_TRUTH)
+    reader = ObservationReader(obs_only)
+    est = NetworkEstimator.from_checkpoint(run)
+    scene = reader.scene(reader.indices[0])
+    (view,) = est.estimate(scene, reader.priors())
+    assert [e.instance_id for e in view] == scene.views[0].instance_ids.tolist()
+    for e in view:
+        assert np.allclose(e.rotation @ e.rotation.T, np.eye(3), atol=1e-5) and np.linalg.det(e.rotation) > 0
+        assert e.scale > 0 and 0 < e.score <= 1 and np.linalg.norm(e.size) == pytest.approx(1.0)
+        assert e.shape.shape == (TINY.shape_points, 3)
+    out = tmp_path / "report"
+    assert main(["evaluate", "--data", str(clean_dataset), "--estimator", str(run / "model.pt"), "--out", str(out),
+                 "--max-scenes", "1", "--overlays", "0"]) == 0
+    assert (out / "metrics.json").exists()
+    assert main(["evaluate", "--data", str(clean_dataset), "--estimator", str(tmp_path / "obs_only"),
+                 "--out", str(out)]) == 2
+    assert "no checkpoint" in capsys.readouterr().err

@@ -165,3 +165,34 @@ def test_model_config_from_yaml(tmp_path):
     path.write_text("encoder:\n  channels: 30\n  attention_heads: 4\n")
     with pytest.raises(ConfigError, match="divisible"):
         load_model_config(path)
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_checkpoint_round_trip_restores_config_phase_and_outputs(tmp_path, refine):
+    from selfsrpe.model.checkpoint import load_checkpoint, save_checkpoint
+
+    torch.manual_seed(0)
+    model = SelfSRPE(tiny(sampling="fps")).eval()
+    if refine:
+        model.start_refinement()
+        with torch.no_grad():
+            for p in model.refined.residual_out.parameters():
+                p.normal_()
+    x_t, priors, t = _inputs()
+    latent = torch.randn(2, TINY.encoder.latent_channels) if refine else None
+    path = save_checkpoint(model, tmp_path / "run" / "model.pt", extra={"step": 7})
+    restored, extra = load_checkpoint(path)
+    assert extra == {"step": 7} and restored.phase == model.phase and restored.config == model.config
+    assert torch.equal(restored.eval().epsilon(x_t, t, priors, latent), model.epsilon(x_t, t, priors, latent))
+    assert not (tmp_path / "run" / "model.pt.tmp").exists()
+
+
+def test_loading_something_else_names_the_file(tmp_path):
+    from selfsrpe.model.checkpoint import load_checkpoint
+
+    bad = tmp_path / "weights.pt"
+    torch.save({"a": 1}, bad)
+    with pytest.raises(ConfigError, match="weights.pt: not a Self-SRPE checkpoint"):
+        load_checkpoint(bad)
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        load_checkpoint(tmp_path / "missing.pt")

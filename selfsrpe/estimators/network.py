@@ -1,0 +1,95 @@
+"""The Self-SRPE network as an estimator: all instances of a view in one batched pass.
+
+Reads only what a trainer may read (the view's partial clouds, normals and categories, and the
+category priors). Each view's K instances are stacked into one padded ``InstanceBatch``
+(clouds larger than ``observed_points`` are subsampled with the estimator's seeded generator),
+reconstructed and posed by ``SelfSRPE.estimate``.
+
+``score``: exp(-rms / (0.05 s)), where rms is the root-mean-square nearest-neighbour gap (both
+directions) between the posed shape and the observed cloud and s the estimated scale; 1 is a
+perfect fit and a gap of 5 % of the object's diagonal gives e^-1. It ranks detections for AP.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from simgen.dataset.observation_reader import ViewObservation
+from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
+from selfsrpe.model.checkpoint import load_checkpoint
+from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
+from selfsrpe.model.network import InstanceBatch, SelfSRPE
+
+CHECKPOINT_NAME = "model.pt"
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint file, or a run folder holding ``model.pt``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint (give a .pt file or a run folder with {CHECKPOINT_NAME})")
+    return path
+
+
+class NetworkEstimator(PerViewEstimator):
+    """Estimates from a ``SelfSRPE`` network (``sampler``: "fast" few-step DDIM, or "full" DDPM)."""
+
+    def __init__(self, model: SelfSRPE, sampler: str = "fast", seed: int = 0, name: str = "self-srpe"):
+        self.model = model.eval()
+        self.sampler, self.name = sampler, name
+        self.rng = np.random.default_rng(seed)
+        self.generator = torch.Generator().manual_seed(seed)
+
+    @staticmethod
+    def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0) -> "NetworkEstimator":
+        checkpoint = resolve_checkpoint(path)
+        model, _ = load_checkpoint(checkpoint)
+        return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{checkpoint.parent.name or checkpoint.stem}")
+
+    def estimate_view(self, view: ViewObservation, priors: dict[str, np.ndarray], scene_index: int,
+                      view_index: int) -> list[InstanceEstimate]:
+        k = len(view.instance_ids)
+        if k == 0:
+            return []
+        categories = [str(c) for c in view.categories]
+        missing = sorted(set(categories) - set(priors))
+        if missing:
+            raise KeyError(f"scene {scene_index} view {view_index}: no prior for categories {missing}")
+        config = self.model.config
+        prior_points = [_resample(priors[c], config.prior_points, self.rng) for c in categories]
+        clouds, normals = [], []
+        for i in range(k):
+            valid = np.isfinite(view.points[i]).all(1) & (np.abs(view.points[i]).sum(1) > 0)
+            if not valid.any():
+                raise ValueError(f"scene {scene_index} view {view_index}: instance {view.instance_ids[i]} has no points")
+            clouds.append(view.points[i][valid])
+            normals.append(view.normals[i][valid])
+        batch = InstanceBatch.from_clouds(clouds, normals, prior_points, config.observed_points, self.rng)
+        result = self.model.estimate(batch, self.sampler, self.generator)
+        posed = pose_shapes(result.shape, result.rotation[:, None], result.translation[:, None], result.scale[:, None])
+        gap = chamfer_squared(posed, batch.points, batch.mask)[:, 0]
+        count = result.shape.shape[1] + batch.mask.sum(1)
+        rms = (gap / count).sqrt()
+        out = []
+        for i in range(k):
+            shape = result.shape[i].numpy()
+            extent = shape.max(0) - shape.min(0)
+            size = extent / max(float(np.linalg.norm(extent)), 1e-9)
+            scale = float(result.scale[i])
+            out.append(InstanceEstimate(instance_id=int(view.instance_ids[i]), category=categories[i],
+                                        rotation=result.rotation[i].numpy(), translation=result.translation[i].numpy(),
+                                        scale=scale, size=size, shape=shape,
+                                        score=float(np.exp(-float(rms[i]) / (0.05 * max(scale, 1e-6))))))
+        return out
+
+
+def _resample(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Exactly ``count`` rows of ``points``: a random subset, or all of them plus random repeats."""
+    if len(points) >= count:
+        return points[rng.choice(len(points), count, replace=False)]
+    return points[np.concatenate([np.arange(len(points)), rng.choice(len(points), count - len(points))])]

@@ -1,0 +1,52 @@
+"""Save and restore a Self-SRPE network with its configuration and training phase.
+
+A checkpoint is one ``torch.save`` file holding ``format``, the ModelConfig as plain data, the
+phase ("pretrain" | "refine"), the state dict and whatever ``extra`` the caller adds (step,
+optimiser state, metrics). It is written to a temporary file and renamed into place, so a crash
+mid-write never leaves a truncated checkpoint where a good one was.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from simgen.config import ConfigError, as_plain_dict, load_dataclass
+from selfsrpe.model.config import ModelConfig
+from selfsrpe.model.network import SelfSRPE
+
+FORMAT = "selfsrpe-checkpoint-1"
+
+
+def save_checkpoint(model: SelfSRPE, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``model`` (config, phase, weights) and ``extra`` to ``path`` atomically; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": FORMAT, "config": as_plain_dict(model.config), "phase": model.phase,
+               "state_dict": model.state_dict(), "extra": extra or {}}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> tuple[SelfSRPE, dict[str, Any]]:
+    """Rebuild the network saved at ``path``; returns it and the saved ``extra``."""
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=False)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such checkpoint") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ConfigError(f"{path}: not a Self-SRPE checkpoint (format {found!r}, expected {FORMAT!r})")
+    model = SelfSRPE(load_dataclass(ModelConfig, payload["config"], f"{path}: config"))
+    if payload["phase"] == "refine":
+        model.start_refinement()
+    elif payload["phase"] != "pretrain":
+        raise ConfigError(f"{path}: unknown phase {payload['phase']!r}; accepted: pretrain, refine")
+    model.load_state_dict(payload["state_dict"])
+    return model, payload["extra"]
