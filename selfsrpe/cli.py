@@ -1,9 +1,10 @@
-"""Command line: ``selfsrpe evaluate``."""
+"""Command line: ``selfsrpe evaluate`` and ``selfsrpe model``."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def _evaluate(args) -> int:
@@ -18,6 +19,57 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _model(args) -> int:
+    import numpy as np
+    import torch
+    import yaml
+
+    from simgen.config import as_plain_dict
+    from selfsrpe.model.config import ModelConfig, load_model_config
+    from selfsrpe.model.figures import draw_pyramid, parameter_table
+    from selfsrpe.model.network import SelfSRPE
+
+    if args.checkpoint and args.config:
+        raise ValueError("give --config or --checkpoint, not both (a checkpoint holds its config)")
+    if args.checkpoint:
+        from selfsrpe.estimators.network import resolve_checkpoint
+        from selfsrpe.model.checkpoint import load_checkpoint
+
+        model, _ = load_checkpoint(resolve_checkpoint(args.checkpoint))
+    else:
+        torch.manual_seed(args.seed)
+        model = SelfSRPE(load_model_config(args.config) if args.config else ModelConfig())
+        if args.refine:
+            model.start_refinement()
+    model.eval()
+    print(yaml.safe_dump(as_plain_dict(model.config), sort_keys=False).rstrip())
+    print(f"\nphase: {model.phase}\n\n| module | parameters | trainable |\n|---|---:|---:|")
+    rows = parameter_table(model)
+    for name, total, trainable in rows:
+        print(f"| {name} | {total:,} | {trainable:,} |")
+    print(f"| **total** | {sum(r[1] for r in rows):,} | {sum(r[2] for r in rows):,} |")
+    if args.data:
+        from simgen.dataset.observation_reader import ObservationReader
+        from selfsrpe.estimators.network import view_batch
+
+        reader = ObservationReader(args.data)
+        index = reader.indices[0] if args.scene is None else args.scene
+        view = reader.scene(index).views[0]
+        cfg = model.config
+        batch, categories = view_batch(view, reader.priors(), cfg.observed_points, cfg.prior_points,
+                                       np.random.default_rng(args.seed), f"scene {index}")
+        with torch.no_grad():
+            encoded, centroid, extent = model.encode(batch)
+            hyp = model.hypotheses(encoded, centroid, extent)
+        for i, category in enumerate(categories):
+            path = draw_pyramid(batch, encoded, i, Path(args.out) / f"pyramid_scene_{index:06d}_instance_{i}.png", hyp,
+                                shape_guided=cfg.ablation.sampling == "shape_guided",
+                                title=f"scene {index}, instance {int(view.instance_ids[i])} ({category}), "
+                                      f"{model.phase} model")
+            print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="selfsrpe", description="Self-SRPE: estimators and NOCS-protocol evaluation.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -29,6 +81,15 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--overlays", type=int, default=3, help="scenes to draw boxes and shapes for")
     e.add_argument("--seed", type=int, default=0, help="seed of randomised estimators")
     e.set_defaults(func=_evaluate)
+    m = sub.add_parser("model", help="describe a Self-SRPE network; draw its pyramid on a scene")
+    m.add_argument("--config", help="model configuration YAML (default: the built-in defaults)")
+    m.add_argument("--checkpoint", help="a checkpoint (.pt) or a run folder holding model.pt, instead of --config")
+    m.add_argument("--refine", action="store_true", help="add the refinement phase's control branch (with --config)")
+    m.add_argument("--data", help="simgen dataset folder: draw what each stage keeps for one scene's instances")
+    m.add_argument("--scene", type=int, help="scene index (default: the first)")
+    m.add_argument("--out", default="model_figures", help="folder for the pictures (default: model_figures)")
+    m.add_argument("--seed", type=int, default=0, help="seed of the initial weights and of point subsampling")
+    m.set_defaults(func=_model)
     return parser
 
 

@@ -53,23 +53,11 @@ class NetworkEstimator(PerViewEstimator):
 
     def estimate_view(self, view: ViewObservation, priors: dict[str, np.ndarray], scene_index: int,
                       view_index: int) -> list[InstanceEstimate]:
-        k = len(view.instance_ids)
-        if k == 0:
+        if len(view.instance_ids) == 0:
             return []
-        categories = [str(c) for c in view.categories]
-        missing = sorted(set(categories) - set(priors))
-        if missing:
-            raise KeyError(f"scene {scene_index} view {view_index}: no prior for categories {missing}")
-        config = self.model.config
-        prior_points = [_resample(priors[c], config.prior_points, self.rng) for c in categories]
-        clouds, normals = [], []
-        for i in range(k):
-            valid = np.isfinite(view.points[i]).all(1) & (np.abs(view.points[i]).sum(1) > 0)
-            if not valid.any():
-                raise ValueError(f"scene {scene_index} view {view_index}: instance {view.instance_ids[i]} has no points")
-            clouds.append(view.points[i][valid])
-            normals.append(view.normals[i][valid])
-        batch = InstanceBatch.from_clouds(clouds, normals, prior_points, config.observed_points, self.rng)
+        batch, categories = view_batch(view, priors, self.model.config.observed_points,
+                                       self.model.config.prior_points, self.rng, f"scene {scene_index} view {view_index}")
+        k = len(categories)
         result = self.model.estimate(batch, self.sampler, self.generator)
         posed = pose_shapes(result.shape, result.rotation[:, None], result.translation[:, None], result.scale[:, None])
         gap = chamfer_squared(posed, batch.points, batch.mask)[:, 0]
@@ -86,6 +74,25 @@ class NetworkEstimator(PerViewEstimator):
                                         scale=scale, size=size, shape=shape,
                                         score=float(np.exp(-float(rms[i]) / (0.05 * max(scale, 1e-6))))))
         return out
+
+
+def view_batch(view: ViewObservation, priors: dict[str, np.ndarray], observed_points: int, prior_points: int,
+               rng: np.random.Generator, where: str = "view") -> tuple[InstanceBatch, list[str]]:
+    """All observed instances of a view as one padded batch (and their categories).
+
+    Clouds are subsampled to ``observed_points`` (or padded, if a source gives fewer); priors are
+    resampled to ``prior_points``.
+    """
+    categories = [str(c) for c in view.categories]
+    missing = sorted(set(categories) - set(priors))
+    if missing:
+        raise KeyError(f"{where}: no prior for categories {missing}")
+    for i in range(len(categories)):
+        if len(view.points[i]) == 0 or not (np.isfinite(view.points[i]).all() and np.isfinite(view.normals[i]).all()):
+            raise ValueError(f"{where}: instance {view.instance_ids[i]} has no points or non-finite ones")
+    clouds, normals = list(view.points), list(view.normals)
+    prior_sets = [_resample(priors[c], prior_points, rng) for c in categories]
+    return InstanceBatch.from_clouds(clouds, normals, prior_sets, observed_points, rng), categories
 
 
 def _resample(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:

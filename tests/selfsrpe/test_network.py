@@ -196,3 +196,26 @@ def test_loading_something_else_names_the_file(tmp_path):
         load_checkpoint(bad)
     with pytest.raises(FileNotFoundError, match="missing.pt"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_model_command_describes_the_network_and_draws_the_pyramid(clean_dataset, tmp_path, capsys):
+    import yaml
+
+    from selfsrpe.cli import main
+    from selfsrpe.model.checkpoint import save_checkpoint
+
+    config = tmp_path / "model.yaml"
+    config.write_text(yaml.safe_dump({"observed_points": 64, "prior_points": 32, "shape_points": 32,
+                                      "encoder": {"channels": 8, "attention_heads": 2, "neighbours": 8}}))
+    out = tmp_path / "figures"
+    assert main(["model", "--config", str(config), "--refine", "--data", str(clean_dataset), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "phase: refine" in text and "| refined.copy |" in text and "| **total** |" in text
+    pictures = sorted(out.glob("pyramid_scene_*_instance_*.png"))
+    assert pictures and all(p.stat().st_size > 5000 for p in pictures)
+    torch.manual_seed(0)
+    save_checkpoint(SelfSRPE(TINY), tmp_path / "run" / "model.pt")
+    assert main(["model", "--checkpoint", str(tmp_path / "run")]) == 0
+    assert "phase: pretrain" in capsys.readouterr().out
+    assert main(["model", "--checkpoint", str(tmp_path / "run"), "--config", str(config)]) == 2
+    assert "not both" in capsys.readouterr().err
