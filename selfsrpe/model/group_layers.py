@@ -90,10 +90,21 @@ class GroupConv(nn.Module):
         group = icosahedral_group(neighbours)
         slots = np.concatenate([np.arange(group.order)[:, None], group.neighbours], axis=1)  # (G, k + 1)
         self.register_buffer("slots", torch.as_tensor(slots, dtype=torch.long), persistent=False)
+        rows = slots * slots.shape[1] + np.arange(slots.shape[1])  # row (slots[g, m], m) of the projections
+        self.register_buffer("rows", torch.as_tensor(rows.flatten(), dtype=torch.long), persistent=False)
         self.weight = nn.Parameter(torch.randn(slots.shape[1], in_channels, out_channels) / math.sqrt(slots.shape[1] * in_channels))
         self.bias = nn.Parameter(torch.zeros(out_channels))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, N, C, G) -> (B, N, C_out, G)."""
-        gathered = x[..., self.slots]  # (B, N, C, G, k + 1)
-        return torch.einsum("bncgm,mco->bnog", gathered, self.weight) + self.bias[:, None]
+        """(B, N, C, G) -> (B, N, C_out, G).
+
+        out[..., o, g] = sum_m sum_c W[m, c, o] x[..., c, slots[g, m]], computed as one matmul to
+        all (slot, output) pairs, then a gather of rows (slots[g, m], m): the gather runs on a
+        contiguous axis, which makes its backward (an index_add) far cheaper than indexing the
+        last axis of x.
+        """
+        b, n, c, g = x.shape
+        m, _, o = self.weight.shape
+        z = torch.matmul(x.transpose(2, 3), self.weight.permute(1, 0, 2).reshape(c, m * o))  # (B, N, G, M * O)
+        picked = z.reshape(b, n, g * m, o).index_select(2, self.rows).view(b, n, g, m, o).sum(3)
+        return picked.transpose(2, 3) + self.bias[:, None]
