@@ -64,6 +64,8 @@ class EncoderConfig:
     group_neighbours: group neighbours per element in the group convolution (EPN uses 12).
     latent_channels: width of the shape/observation latent f.
     head_channels: width of the pose and scale heads.
+    colour_channels: per-point colour (or other invariant attribute) channels of the observed
+    cloud fed to the embedding (P0 is N0 x 9 in the paper: xyz, normal, RGB); 0 = none.
     """
 
     channels: int = 32
@@ -76,6 +78,7 @@ class EncoderConfig:
     group_neighbours: int = 12
     latent_channels: int = 64
     head_channels: int = 64
+    colour_channels: int = 0
 
     def __post_init__(self) -> None:
         for name in ("channels", "neighbours", "kernel_points", "seed_neighbours", "embedding_neighbours",
@@ -87,6 +90,8 @@ class EncoderConfig:
         if self.channels % self.attention_heads:
             raise ConfigError(f"encoder.channels ({self.channels}) must be divisible by attention_heads "
                               f"({self.attention_heads})")
+        if self.colour_channels < 0:
+            raise ConfigError(f"encoder.colour_channels: must be >= 0, got {self.colour_channels}")
         if self.kernel_points < 2:
             raise ConfigError(f"encoder.kernel_points: need the centre and at least one radial point, "
                               f"got {self.kernel_points}")

@@ -40,15 +40,25 @@ def _unit(v: torch.Tensor) -> torch.Tensor:
 
 
 class ObservationEmbedding(nn.Module):
-    """F_0: (B, N, 3) normalised points, (B, N, 3) unit normals, (B, N) mask -> (B, N, C)."""
+    """F_0: (B, N, 3) normalised points, (B, N, 3) unit normals, (B, N) mask [, (B, N, E) colours] -> (B, N, C).
 
-    def __init__(self, channels: int, neighbours: int):
+    Colours (any per-point attribute that does not change with the pose) join each point's
+    descriptor when ``colour_channels`` > 0.
+    """
+
+    def __init__(self, channels: int, neighbours: int, colour_channels: int = 0):
         super().__init__()
-        self.neighbours = neighbours
-        self.local = shared_mlp([6, channels, channels])
+        self.neighbours, self.colour_channels = neighbours, colour_channels
+        self.local = shared_mlp([6 + colour_channels, channels, channels])
         self.fuse = shared_mlp([2 * channels, channels])
 
-    def forward(self, xyz: torch.Tensor, normals: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, xyz: torch.Tensor, normals: torch.Tensor, mask: torch.Tensor,
+                colours: torch.Tensor | None = None) -> torch.Tensor:
+        if (colours is None) != (self.colour_channels == 0) or (
+                colours is not None and colours.shape[-1] != self.colour_channels):
+            got = "none" if colours is None else colours.shape[-1]
+            raise ValueError(f"the embedding expects {self.colour_channels} colour channels, got {got} "
+                             "(set encoder.colour_channels to match the data)")
         k = min(self.neighbours, xyz.shape[1])
         idx, _ = knn(xyz, xyz, k, mask)
         nb_mask = gather_points(mask, idx)
@@ -60,7 +70,8 @@ class ObservationEmbedding(nn.Module):
         pair = torch.cat([distance, (n_p * direction).sum(-1, keepdim=True), (n_q * direction).sum(-1, keepdim=True),
                           (n_p * n_q).sum(-1, keepdim=True)], dim=-1)
         radius = xyz.norm(dim=-1, keepdim=True)
-        point = torch.cat([radius, (normals * _unit(xyz)).sum(-1, keepdim=True)], dim=-1)
+        point = torch.cat([radius, (normals * _unit(xyz)).sum(-1, keepdim=True)]
+                          + ([] if colours is None else [colours.to(xyz.dtype)]), dim=-1)
         descriptor = torch.cat([pair, point.unsqueeze(2).expand(-1, -1, k, -1)], dim=-1)
         local = masked_max(self.local(descriptor), nb_mask[..., None], dim=2)  # (B, N, C)
         global_ = masked_max(local, mask[..., None], dim=1)

@@ -39,38 +39,47 @@ from selfsrpe.model.transformer import EncoderOutput, PriorAwarePyramidTransform
 
 @dataclasses.dataclass
 class InstanceBatch:
-    """K instances, padded: points (K, N, 3) m camera frame, normals (K, N, 3), mask (K, N), priors (K, Nr, 3)."""
+    """K instances, padded: points (K, N, 3) m camera frame, normals (K, N, 3), mask (K, N), priors
+    (K, Nr, 3) NOCS frame, and optional colours (K, N, E) (for ``encoder.colour_channels`` = E)."""
 
     points: torch.Tensor
     normals: torch.Tensor
     mask: torch.Tensor
     priors: torch.Tensor
+    colours: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         k, n, _ = self.points.shape
         if self.normals.shape != self.points.shape or self.mask.shape != (k, n) or self.priors.shape[0] != k:
             raise ValueError(f"inconsistent batch shapes: points {tuple(self.points.shape)}, normals "
                              f"{tuple(self.normals.shape)}, mask {tuple(self.mask.shape)}, priors {tuple(self.priors.shape)}")
+        if self.colours is not None and self.colours.shape[:2] != (k, n):
+            raise ValueError(f"colours {tuple(self.colours.shape)} do not match points {tuple(self.points.shape)}")
         if k and not bool(self.mask.any(1).all()):
             empty = torch.nonzero(~self.mask.any(1)).flatten().tolist()
             raise ValueError(f"instances {empty} have no valid point")
 
     @staticmethod
     def from_clouds(clouds: Sequence[np.ndarray], normals: Sequence[np.ndarray], priors: Sequence[np.ndarray],
-                    num_points: int, rng: np.random.Generator) -> "InstanceBatch":
+                    num_points: int, rng: np.random.Generator, colours: Sequence[np.ndarray] | None = None
+                    ) -> "InstanceBatch":
         """Stack variable-size clouds: more than ``num_points`` are subsampled (without replacement,
-        from ``rng``), fewer are padded (mask False)."""
+        from ``rng``), fewer are padded (mask False). ``colours``: optional (n_i, E) per cloud."""
         k = len(clouds)
         points = np.zeros((k, num_points, 3), np.float32)
         normal = np.zeros((k, num_points, 3), np.float32)
         mask = np.zeros((k, num_points), bool)
+        colour = None if colours is None else np.zeros((k, num_points, np.shape(colours[0])[1]), np.float32)
         for i, (cloud, nrm) in enumerate(zip(clouds, normals)):
             if len(cloud) == 0:
                 raise ValueError(f"instance {i}: empty cloud")
             pick = rng.choice(len(cloud), num_points, replace=False) if len(cloud) > num_points else np.arange(len(cloud))
             points[i, :len(pick)], normal[i, :len(pick)], mask[i, :len(pick)] = cloud[pick], nrm[pick], True
+            if colour is not None:
+                colour[i, :len(pick)] = np.asarray(colours[i])[pick]
         return InstanceBatch(torch.from_numpy(points), torch.from_numpy(normal), torch.from_numpy(mask),
-                             torch.as_tensor(np.stack(priors), dtype=torch.float32))
+                             torch.as_tensor(np.stack(priors), dtype=torch.float32),
+                             None if colour is None else torch.from_numpy(colour))
 
 
 def normalise_clouds(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -131,7 +140,7 @@ class SelfSRPE(nn.Module):
                ) -> tuple[EncoderOutput, torch.Tensor, torch.Tensor]:
         """The pyramid's output for the batch, plus the clouds' centroids (K, 3) and RMS radii (K,)."""
         xyz, centroid, extent = normalise_clouds(batch.points, batch.mask)
-        return self.encoder(xyz, batch.normals, batch.mask, batch.priors, generator), centroid, extent
+        return self.encoder(xyz, batch.normals, batch.mask, batch.priors, generator, batch.colours), centroid, extent
 
     def latent_code(self, encoded: EncoderOutput) -> torch.Tensor:
         """The shape/observation latent f (K, latent_channels) from F_4 and the final prior features."""

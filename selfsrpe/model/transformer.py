@@ -259,14 +259,16 @@ class PriorAwarePyramidTransformer(nn.Module):
 
     def __init__(self, config: EncoderConfig, ablation: AblationConfig):
         super().__init__()
-        self.observed_embedding = ObservationEmbedding(config.channels, config.embedding_neighbours)
+        self.observed_embedding = ObservationEmbedding(config.channels, config.embedding_neighbours,
+                                                       config.colour_channels)
         self.prior_embedding = PriorEmbedding(config.channels, config.embedding_neighbours)
         self.stages = nn.ModuleList(TransformerStage(config, r, ablation) for r in config.radii)
 
     def forward(self, xyz: torch.Tensor, normals: torch.Tensor, mask: torch.Tensor, prior_xyz: torch.Tensor,
-                generator: torch.Generator | None = None) -> EncoderOutput:
-        """(B, N0, 3) normalised observed points, (B, N0, 3) unit normals, (B, N0) mask, (B, Nr, 3) prior (NOCS)."""
-        f0 = self.observed_embedding(xyz, normals, mask)
+                generator: torch.Generator | None = None, colours: torch.Tensor | None = None) -> EncoderOutput:
+        """(B, N0, 3) normalised observed points, (B, N0, 3) unit normals, (B, N0) mask, (B, Nr, 3) prior
+        (NOCS), optional (B, N0, E) colours."""
+        f0 = self.observed_embedding(xyz, normals, mask, colours)
         fr = self.prior_embedding(prior_xyz)
         stages: list[StageOutput] = []
         points, feats, valid, prior_feats = xyz, f0, mask, fr

@@ -2,6 +2,8 @@
 rotating the input by a group element permutes the group axis of every F^(l) by left translation
 (and rotates the pose hypotheses); translating it changes no feature; padding is inert."""
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -108,3 +110,23 @@ def test_an_instance_without_points_is_named():
     mask[1] = False
     with pytest.raises(ValueError, match=r"instances \[1\]"):
         InstanceBatch(batch.points, batch.normals, mask, batch.priors)
+
+
+def test_colour_is_an_optional_invariant_input():
+    torch.manual_seed(0)
+    config = dataclasses.replace(tiny(), encoder=dataclasses.replace(tiny().encoder, colour_channels=3))
+    model = SelfSRPE(config).double().eval()
+    batch = random_batch()
+    colours = torch.rand(2, 64, 3, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    coloured = InstanceBatch(batch.points, batch.normals, batch.mask, batch.priors, colours)
+    a, _ = _run(model, coloured)
+    b, _ = _run(model, InstanceBatch(batch.points, batch.normals, batch.mask, batch.priors, colours.flip(-1)))
+    assert not torch.allclose(a.stages[-1].features, b.stages[-1].features, atol=1e-4)  # colour is used
+    rotated = _rotated(batch, 9)
+    r, _ = _run(model, InstanceBatch(rotated.points, rotated.normals, batch.mask, batch.priors, colours))
+    assert torch.allclose(r.stages[-1].group_features, a.stages[-1].group_features[..., left_translation_permutation(9)],
+                          atol=ATOL)
+    with pytest.raises(ValueError, match="expects 3 colour channels, got none"):
+        _run(model, batch)
+    with pytest.raises(ValueError, match="expects 0 colour channels, got 3"):
+        _run(_model(), coloured)
