@@ -11,7 +11,8 @@ saturating at d = 32 or more without changing each query's ranking.
 Alternatives for the ablation: ``fps`` (farthest-point, deterministic), ``random`` (uniform
 without replacement, from a torch.Generator), ``uniform`` (evenly spaced in stored order).
 All modes prefer valid points; an instance with fewer valid points than requested gets padding
-(or repeats, for fps and uniform), and ``gather_points(mask, index)`` says which samples are real.
+(or repeats, for fps and uniform); ``kept_mask`` says which samples are real, counting a
+repeated point once.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import math
 
 import torch
 
-from selfsrpe.model.point_ops import farthest_point_sample
+from selfsrpe.model.point_ops import farthest_point_sample, gather_points
 
 _INF = float("inf")
 
@@ -67,3 +68,12 @@ def sample_points(mode: str, xyz: torch.Tensor, features: torch.Tensor, mask: to
     if mode == "uniform":
         return uniform_sample(mask, count)
     raise ValueError(f"unknown sampling mode {mode!r}; accepted: shape_guided, fps, random, uniform")
+
+
+def kept_mask(mask: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """(B, count) bool: the sample is a valid point and its first occurrence in the row."""
+    order = torch.sort(index, dim=1, stable=True)
+    repeated = torch.zeros_like(index, dtype=torch.bool)
+    repeated[:, 1:] = order.values[:, 1:] == order.values[:, :-1]
+    first = torch.ones_like(repeated).scatter(1, order.indices, ~repeated)
+    return gather_points(mask, index) & first

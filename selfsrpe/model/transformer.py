@@ -41,7 +41,7 @@ from selfsrpe.model.embedding import ObservationEmbedding, PriorEmbedding, maske
 from selfsrpe.model.group_layers import GroupConv, GroupLiftingPointConv
 from selfsrpe.model.point_ops import gather_points, knn
 from selfsrpe.model.radial_layers import RadialKernelPointConv, ScaleInvariantGraphConv, radial_kernels
-from selfsrpe.model.sampling import sample_points
+from selfsrpe.model.sampling import kept_mask, sample_points
 
 GROUP_ORDER = 60
 
@@ -231,7 +231,8 @@ class TransformerStage(nn.Module):
         """(B, N, 3) points, (B, N, C) features, (B, N) mask, (B, Nr, C) prior features."""
         count = math.ceil(xyz.shape[1] / 2)
         kept = sample_points(self.ablation.sampling, xyz, features, mask, prior_features, count, generator)
-        centres, centre_features, centre_mask = (gather_points(t, kept) for t in (xyz, features, mask))
+        centres, centre_features = gather_points(xyz, kept), gather_points(features, kept)
+        centre_mask = kept_mask(mask, kept)
         seeds = None
         if self.ablation.seed_points:
             seeds = generate_seeds(xyz, features, mask, prior_features, self.config.seed_neighbours)

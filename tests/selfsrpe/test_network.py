@@ -219,3 +219,19 @@ def test_model_command_describes_the_network_and_draws_the_pyramid(clean_dataset
     assert "phase: pretrain" in capsys.readouterr().out
     assert main(["model", "--checkpoint", str(tmp_path / "run"), "--config", str(config)]) == 2
     assert "not both" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sampling", ["shape_guided", "fps", "random", "uniform"])
+def test_instances_with_one_or_three_points_stay_finite(sampling):
+    """Far fewer points than a stage keeps: padding is picked, masks carry it, nothing turns NaN."""
+    torch.manual_seed(0)
+    model = SelfSRPE(tiny(sampling=sampling))
+    model.start_refinement()
+    batch = random_batch(dtype=torch.float32, valid=[64, 3])
+    encoded, centroid, extent = model.encode(batch)
+    hyp = model.hypotheses(encoded, centroid, extent)
+    (hyp.translations.sum() + hyp.scales.sum() + model.latent_code(encoded).sum()).backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+    assert encoded.stages[-1].mask[1].sum() <= 3
+    est = model.eval().estimate(random_batch(dtype=torch.float32, valid=[64, 1]), generator=torch.Generator())
+    assert torch.isfinite(est.shape).all() and torch.isfinite(est.rotation).all() and (est.scale > 0).all()

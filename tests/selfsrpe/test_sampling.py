@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from selfsrpe.model.sampling import sample_points, shape_guided_sample, uniform_sample
+from selfsrpe.model.sampling import kept_mask, sample_points, shape_guided_sample, uniform_sample
 from selfsrpe.model.transformer import generate_seeds
 
 
@@ -57,3 +57,9 @@ def test_seed_points_sit_among_their_most_correlated_observed_points():
     assert seeds[0, 1, 1] > 4.9  # point 2 dominates the second prior point's references
     mask[0, 2] = False
     assert generate_seeds(xyz, feats, mask, prior, k=2)[0, 1, 1] == 0.0  # padding never becomes a reference
+
+
+def test_kept_mask_counts_a_repeated_point_once():
+    mask = torch.tensor([[True, True, False, True]])
+    index = torch.tensor([[3, 0, 3, 2, 0, 1]])
+    assert kept_mask(mask, index).tolist() == [[True, True, False, False, False, True]]
