@@ -58,8 +58,16 @@ class GroupLiftingPointConv(nn.Module):
         super().__init__()
         kernel = icosahedron_kernel_points(radius)
         rotations = torch.as_tensor(np.array(icosahedral_group().rotations), dtype=torch.float64)
-        # Built in float64 and cast per call: the rotated kernel set is exact to the input's precision.
-        self.register_buffer("rotated_kernels", torch.einsum("gij,pj->gpi", rotations, kernel), persistent=False)
+        # The icosahedron's vertex set is invariant under its own group: R_g k_p = k_{pi_g(p)}. So
+        # the 60 rotated kernels are 60 relabellings of the same 13 points, and the correlations
+        # need computing for 13 kernel points only (not 780).
+        rotated = torch.einsum("gij,pj->gpi", rotations, kernel)
+        gap, image = torch.cdist(rotated, kernel.expand(len(rotations), -1, -1)).min(dim=-1)  # (G, P)
+        if gap.max() > 1e-9 * radius:
+            raise AssertionError("icosahedral kernel is not closed under the group")
+        # Weight of kernel point q under element g: W[pi_g^-1(q)].
+        self.register_buffer("kernel", kernel, persistent=False)  # float64, cast per call
+        self.register_buffer("inverse_image", torch.argsort(image, dim=1), persistent=False)  # (G, P)
         self.sigma = sigma if sigma is not None else radius / 2.0
         self.weight = nn.Parameter(torch.randn(len(kernel), in_channels, out_channels) / math.sqrt(len(kernel) * in_channels))
         self.bias = nn.Parameter(torch.zeros(out_channels))
@@ -67,19 +75,44 @@ class GroupLiftingPointConv(nn.Module):
     def forward(self, xyz: torch.Tensor, features: torch.Tensor, centres: torch.Tensor, neighbours: torch.Tensor,
                 neighbour_mask: torch.Tensor | None = None) -> torch.Tensor:
         """(B, N, 3) points, (B, N, C) invariant features, (B, M, 3) centres and (B, M, k) neighbour
-        indices (and mask) -> (B, M, C_out, G) group features."""
+        indices (and mask) -> (B, M, C_out, G) group features.
+
+        out[g] = sum_i sum_p corr(x_i, R_g k_p) W_p f_i = sum_q A_q W_{pi_g^-1(q)} with
+        A_q = sum_i corr(x_i, k_q) f_i: one small correlation, then one matmul with the 60
+        relabelled weight stacks.
+        """
         rel = gather_points(xyz, neighbours) - centres.unsqueeze(2)  # (B, M, k, 3)
-        kernels = self.rotated_kernels.to(rel.dtype)
-        # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b: one matmul instead of a norm over a (B, M, k, G, P, 3)
-        # tensor (30x faster on the CPU); the clamp absorbs the tiny negative round-off.
-        sq = (rel.pow(2).sum(-1)[..., None, None] + kernels.pow(2).sum(-1)
-              - 2.0 * torch.einsum("bmki,gpi->bmkgp", rel, kernels))
-        d = (sq.clamp_min(0.0) + 1e-12).sqrt()  # (B, M, k, G, P); +1e-12: finite gradient at d = 0
-        corr = torch.relu(1.0 - d / self.sigma)
+        kernel = self.kernel.to(rel.dtype)
+        # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b; the clamp absorbs round-off, +1e-12 keeps the gradient finite at 0.
+        sq = rel.pow(2).sum(-1, keepdim=True) + kernel.pow(2).sum(-1) - 2.0 * rel @ kernel.T  # (B, M, k, P)
+        corr = torch.relu(1.0 - (sq.clamp_min(0.0) + 1e-12).sqrt() / self.sigma)
         if neighbour_mask is not None:
-            corr = corr * neighbour_mask[..., None, None]
-        projected = torch.einsum("bmkc,pco->bmkpo", gather_points(features, neighbours), self.weight)
-        return torch.einsum("bmkgp,bmkpo->bmog", corr, projected) + self.bias[:, None]
+            corr = corr * neighbour_mask[..., None]
+        pooled = torch.einsum("bmkq,bmkc->bmqc", corr, gather_points(features, neighbours))  # (B, M, P, C)
+        b, m, p, c = pooled.shape
+        g, o = self.inverse_image.shape[0], self.weight.shape[2]
+        stacked = self.weight[self.inverse_image]  # (G, P, C, O): [g, q] = W[pi_g^-1(q)]
+        out = pooled.reshape(b * m, p * c) @ stacked.permute(1, 2, 0, 3).reshape(p * c, g * o)
+        return out.view(b, m, g, o).transpose(2, 3) + self.bias[:, None]
+
+
+class _SlotGatherSum(torch.autograd.Function):
+    """out[..., g, :] = sum_m z[..., rows[g * M + m], :] for a bijective ``rows`` over G x M rows.
+
+    Each row of z feeds exactly one output element (``sources[r]``), so the gradient is a plain
+    gather of the output gradient: no zero-filled buffer, no index_add, no materialised expand.
+    """
+
+    @staticmethod
+    def forward(ctx, z: torch.Tensor, rows: torch.Tensor, sources: torch.Tensor, slots: int) -> torch.Tensor:
+        ctx.save_for_backward(sources)
+        b, n, gm, o = z.shape
+        return z.index_select(2, rows).view(b, n, gm // slots, slots, o).sum(3)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        (sources,) = ctx.saved_tensors
+        return grad.index_select(2, sources), None, None, None
 
 
 class GroupConv(nn.Module):
@@ -90,8 +123,14 @@ class GroupConv(nn.Module):
         group = icosahedral_group(neighbours)
         slots = np.concatenate([np.arange(group.order)[:, None], group.neighbours], axis=1)  # (G, k + 1)
         self.register_buffer("slots", torch.as_tensor(slots, dtype=torch.long), persistent=False)
-        rows = slots * slots.shape[1] + np.arange(slots.shape[1])  # row (slots[g, m], m) of the projections
-        self.register_buffer("rows", torch.as_tensor(rows.flatten(), dtype=torch.long), persistent=False)
+        # Row (slots[g, m], m) of the projections for output (g, m). For each slot m, g -> g n_m is a
+        # bijection of the group, so this gather is a permutation of all G x (k + 1) rows.
+        rows = (slots * slots.shape[1] + np.arange(slots.shape[1])).flatten()
+        assert np.array_equal(np.sort(rows), np.arange(rows.size)), "group-convolution slots must be bijective"
+        self.register_buffer("rows", torch.as_tensor(rows, dtype=torch.long), persistent=False)
+        # sources[r]: the output element that row r of the projections feeds.
+        sources = np.argsort(rows) // slots.shape[1]
+        self.register_buffer("sources", torch.as_tensor(sources, dtype=torch.long), persistent=False)
         self.weight = nn.Parameter(torch.randn(slots.shape[1], in_channels, out_channels) / math.sqrt(slots.shape[1] * in_channels))
         self.bias = nn.Parameter(torch.zeros(out_channels))
 
@@ -99,12 +138,12 @@ class GroupConv(nn.Module):
         """(B, N, C, G) -> (B, N, C_out, G).
 
         out[..., o, g] = sum_m sum_c W[m, c, o] x[..., c, slots[g, m]], computed as one matmul to
-        all (slot, output) pairs, then a gather of rows (slots[g, m], m): the gather runs on a
-        contiguous axis, which makes its backward (an index_add) far cheaper than indexing the
-        last axis of x.
+        all (slot, output) pairs, then a gather of rows (slots[g, m], m) summed over m. The
+        gather is a permutation of the rows, so its backward is a gather too (``_SlotGatherSum``)
+        instead of a zero-filled index_add.
         """
         b, n, c, g = x.shape
         m, _, o = self.weight.shape
         z = torch.matmul(x.transpose(2, 3), self.weight.permute(1, 0, 2).reshape(c, m * o))  # (B, N, G, M * O)
-        picked = z.reshape(b, n, g * m, o).index_select(2, self.rows).view(b, n, g, m, o).sum(3)
+        picked = _SlotGatherSum.apply(z.reshape(b, n, g * m, o), self.rows, self.sources, m)  # (B, N, G, O)
         return picked.transpose(2, 3) + self.bias[:, None]

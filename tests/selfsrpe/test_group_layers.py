@@ -61,3 +61,29 @@ def test_kernel_points_and_gradients():
     xyz, feats = torch.rand(1, 64, 3), torch.rand(1, 64, 3)
     _lift(layer, xyz, feats).sum().backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in layer.parameters())
+
+
+def test_group_conv_gradient_through_the_permutation_gather_matches_autograd():
+    torch.manual_seed(2)
+    layer = GroupConv(3, 2).double()
+    x = torch.randn(1, 4, 3, 60, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda t: layer(t), (x,))
+    reference = torch.einsum("bncgm,mco->bnog", x[..., layer.slots], layer.weight) + layer.bias[:, None]
+    assert torch.allclose(layer(x), reference, atol=1e-12)
+
+
+def test_lifting_conv_equals_the_brute_force_sum_over_all_rotated_kernels(cloud):
+    """The 13-point shortcut (the kernel set is closed under the group) gives KPConv's sum over
+    all 60 x 13 rotated kernel points exactly."""
+    torch.manual_seed(0)
+    layer = GroupLiftingPointConv(4, 6, radius=0.25).double()
+    xyz, feats = cloud
+    centres = xyz[:, :16]
+    idx, mask = ball_query(centres, xyz, radius=0.3, k=12)
+    rel = torch.gather(xyz, 1, idx.reshape(2, -1, 1).expand(-1, -1, 3)).view(2, 16, 12, 3) - centres.unsqueeze(2)
+    nb = torch.gather(feats, 1, idx.reshape(2, -1, 1).expand(-1, -1, 4)).view(2, 16, 12, 4)
+    kernels = torch.einsum("gij,pj->gpi", R, icosahedron_kernel_points(0.25))  # (60, 13, 3)
+    d = ((rel[:, :, :, None, None] - kernels).pow(2).sum(-1) + 1e-12).sqrt()  # (B, M, k, G, P), the layer's guard
+    corr = torch.relu(1 - d / layer.sigma) * mask[..., None, None]
+    brute = torch.einsum("bmkgp,bmkc,pco->bmog", corr, nb, layer.weight) + layer.bias[:, None]
+    assert torch.allclose(layer(xyz, feats, centres, idx, mask), brute, atol=1e-10)
