@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: set up the machine, generate a small tabletop
-# dataset with previews, summarise it, and evaluate the centroid and ICP baselines on it.
+# dataset with previews, summarise it, evaluate the centroid and ICP baselines on it, and
+# describe the (untrained) Self-SRPE network with pictures of its pyramid on the first scene.
 # Re-running completes or reuses data/demo.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,3 +14,4 @@ OUT=${OUT:-data/demo}
 for estimator in centroid icp; do
   .venv/bin/selfsrpe evaluate --data "$OUT" --estimator "$estimator" --out "$OUT/reports/$estimator"
 done
+.venv/bin/selfsrpe model --data "$OUT" --out "$OUT/model_figures"
