@@ -19,6 +19,12 @@ class ScheduleConfig:
     beta_start: float = 1e-4
     beta_end: float = 0.05
 
+    def __post_init__(self) -> None:
+        if not 0 < self.beta_start <= self.beta_end < 1:
+            raise ValueError(f"need 0 < beta_start <= beta_end < 1, got {self.beta_start}, {self.beta_end}")
+        if self.num_steps < 1:
+            raise ValueError(f"num_steps must be >= 1, got {self.num_steps}")
+
 
 class VarianceSchedule(torch.nn.Module):
     """Buffers indexed by t = 1..T (index 0 is t = 0: beta 0, alpha_bar 1).
@@ -29,10 +35,6 @@ class VarianceSchedule(torch.nn.Module):
 
     def __init__(self, config: ScheduleConfig = ScheduleConfig()):
         super().__init__()
-        if not 0 < config.beta_start <= config.beta_end < 1:
-            raise ValueError(f"need 0 < beta_start <= beta_end < 1, got {config.beta_start}, {config.beta_end}")
-        if config.num_steps < 1:
-            raise ValueError(f"num_steps must be >= 1, got {config.num_steps}")
         self.config = config
         betas = torch.cat([torch.zeros(1, dtype=torch.float64),
                            torch.linspace(config.beta_start, config.beta_end, config.num_steps, dtype=torch.float64)])

@@ -16,6 +16,7 @@ import dataclasses
 from pathlib import Path
 
 from simgen.config import ConfigError, load_dataclass, load_yaml_mapping
+from selfsrpe.diffusion.schedule import ScheduleConfig
 
 SAMPLING_MODES = ("shape_guided", "fps", "random", "uniform")
 
@@ -135,7 +136,8 @@ class ModelConfig:
 
     observed_points: points per observed instance fed to the encoder (resampled to this count).
     prior_points: points of the category prior P_r. shape_points: M, points of the reconstructed
-    canonical shape. fast_steps: steps of the few-step (DDIM) sampler. pairing: "all" scores the
+    canonical shape. diffusion: the variance schedule (T = 100, beta 1e-4 -> 0.05 by default).
+    fast_steps: steps of the few-step (DDIM) sampler. pairing: "all" scores the
     G x G pose/scale pairs of Eq. 14, "diagonal" only each element's own pair. selection_points:
     the Chamfer distance of Eq. 13 is scored on farthest-point subsets of this many points of the
     shape and of the observed cloud (3600 pairs x 256 x 256 points would cost seconds on a CPU);
@@ -150,6 +152,7 @@ class ModelConfig:
     selection_points: int = 64
     encoder: EncoderConfig = EncoderConfig()
     denoiser: DenoiserConfig = DenoiserConfig()
+    diffusion: ScheduleConfig = ScheduleConfig()
     ablation: AblationConfig = AblationConfig()
 
     def __post_init__(self) -> None:
@@ -160,6 +163,8 @@ class ModelConfig:
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
         if self.pairing not in ("all", "diagonal"):
             raise ConfigError(f"pairing: unknown {self.pairing!r}; accepted: all, diagonal")
+        if self.fast_steps > self.diffusion.num_steps:
+            raise ConfigError(f"fast_steps ({self.fast_steps}) exceeds diffusion.num_steps ({self.diffusion.num_steps})")
         stages = len(self.encoder.radii)
         if self.observed_points < 2**stages:
             raise ConfigError(f"observed_points ({self.observed_points}) too few for {stages} halving stages")

@@ -124,7 +124,7 @@ class SelfSRPE(nn.Module):
         self.latent = shared_mlp([2 * c, enc.latent_channels, enc.latent_channels], final_activation=False)
         self.denoiser = Denoiser(config.denoiser, config.ablation)
         self.refined: RefinedDenoiser | None = None
-        self.schedule = VarianceSchedule()
+        self.schedule = VarianceSchedule(config.diffusion)
 
     @property
     def phase(self) -> str:

@@ -162,6 +162,14 @@ def test_model_config_from_yaml(tmp_path):
     path.write_text("ablation:\n  sampling: grid\n")
     with pytest.raises(ConfigError, match="accepted: shape_guided, fps, random, uniform"):
         load_model_config(path)
+    path.write_text("diffusion:\n  num_steps: 50\n  beta_end: 0.08\n")
+    assert SelfSRPE(dataclasses.replace(TINY, diffusion=load_model_config(path).diffusion)).schedule.num_steps == 50
+    path.write_text("fast_steps: 20\ndiffusion:\n  num_steps: 10\n")
+    with pytest.raises(ConfigError, match="exceeds diffusion.num_steps"):
+        load_model_config(path)
+    path.write_text("diffusion:\n  beta_start: 0.1\n  beta_end: 0.05\n")
+    with pytest.raises(ConfigError, match=r"model.yaml.diffusion: need 0 < beta_start <= beta_end"):
+        load_model_config(path)
     path.write_text("encoder:\n  channels: 30\n  attention_heads: 4\n")
     with pytest.raises(ConfigError, match="divisible"):
         load_model_config(path)
