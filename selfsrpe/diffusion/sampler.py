@@ -24,16 +24,24 @@ from selfsrpe.diffusion.schedule import VarianceSchedule
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
+def _draw(kind, *args, generator: torch.Generator | None, device: torch.device) -> torch.Tensor:
+    """``torch.randn`` / ``torch.randint`` drawn on the generator's device, then moved to ``device``,
+    so a CPU generator seeds a model on any device."""
+    where = generator.device if generator is not None else device
+    return kind(*args, generator=generator, device=where).to(device)
+
+
 def initial_points(schedule: VarianceSchedule, prior_points: torch.Tensor, num_points: int, start: str,
                    generator: torch.Generator | None = None) -> torch.Tensor:
     """x_T of shape (B, num_points, 3) from (B, Nr, 3) priors (``start``: "prior" or "noise")."""
     b = prior_points.shape[0]
-    noise = torch.randn(b, num_points, 3, generator=generator, device=prior_points.device)
+    noise = _draw(torch.randn, (b, num_points, 3), generator=generator, device=prior_points.device)
     if start == "noise":
         return noise
     if start != "prior":
         raise ValueError(f"unknown start {start!r}; accepted: prior, noise")
-    idx = torch.randint(0, prior_points.shape[1], (b, num_points), generator=generator, device=prior_points.device)
+    idx = _draw(torch.randint, 0, prior_points.shape[1], (b, num_points), generator=generator,
+                device=prior_points.device)
     x0 = torch.gather(prior_points, 1, idx.unsqueeze(-1).expand(-1, -1, 3))
     t = torch.full((b,), schedule.num_steps, dtype=torch.long, device=prior_points.device)
     return schedule.q_sample(x0, t, noise)
@@ -50,7 +58,7 @@ def ddpm_step(schedule: VarianceSchedule, eps_fn: EpsFn, x_t: torch.Tensor, t: i
     mean = (x_t - beta / (1.0 - alpha_bar).sqrt() * eps) / alpha.sqrt()
     if t == 1:
         return mean
-    z = torch.randn(x_t.shape, generator=generator, device=x_t.device)
+    z = _draw(torch.randn, x_t.shape, generator=generator, device=x_t.device)
     return mean + schedule.posterior_variance[t].sqrt() * z
 
 
@@ -88,5 +96,5 @@ def sample_ddim(schedule: VarianceSchedule, eps_fn: EpsFn, x_T: torch.Tensor, fa
         direction = (1 - ab_prev - sigma**2).clamp(min=0).sqrt() * eps
         x = ab_prev.sqrt() * x0 + direction
         if eta > 0 and t_prev > 0:
-            x = x + sigma * torch.randn(x.shape, generator=generator, device=x.device)
+            x = x + sigma * _draw(torch.randn, x.shape, generator=generator, device=x.device)
     return x

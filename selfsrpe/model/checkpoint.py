@@ -2,8 +2,10 @@
 
 A checkpoint is one ``torch.save`` file holding ``format``, the ModelConfig as plain data, the
 phase ("pretrain" | "refine"), the state dict and whatever ``extra`` the caller adds (step,
-optimiser state, metrics). It is written to a temporary file and renamed into place, so a crash
-mid-write never leaves a truncated checkpoint where a good one was.
+optimiser state, metrics: plain data — tensors, numbers, strings, lists, dicts — since loading
+uses ``torch.load(weights_only=True)``, which runs no pickled code). It is written to a temporary
+file and renamed into place, so a crash mid-write never leaves a truncated checkpoint where a
+good one was.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     """Rebuild the network saved at ``path``; returns it and the saved ``extra``."""
     path = Path(path)
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=False)
+        payload = torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such checkpoint") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
@@ -48,5 +50,9 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         model.start_refinement()
     elif payload["phase"] != "pretrain":
         raise ConfigError(f"{path}: unknown phase {payload['phase']!r}; accepted: pretrain, refine")
-    model.load_state_dict(payload["state_dict"])
+    state = payload["state_dict"]
+    reference = next((v for v in state.values() if v.is_floating_point()), None)
+    if reference is not None:  # rebuild on the saved weights' dtype and the requested device
+        model.to(device=reference.device, dtype=reference.dtype)
+    model.load_state_dict(state)
     return model, payload["extra"]

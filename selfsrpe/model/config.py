@@ -31,10 +31,15 @@ class AblationConfig:
       makes group features stays: without it there would be nothing to pose).
     - se3_block: the whole SE(3) block; off, each stage is a plain PointNet++-style set abstraction
       on relative coordinates and the group features are its features copied to every element.
-    - seed_points: the seed generator; off, prior features reach the observation by attention only.
+    - seed_points: the seed generator; off, the convolutions see observed points only and the
+      centres take the prior's features by attention (queries: centres; keys, values: prior).
     - sampling: shape_guided (SGS) | fps | random | uniform (every other point in stored order).
     - zero_convolution: off, the control branch's 1x1 convolutions start random, not at zero.
     - trainable_copy: off, the latent enters the base ε-network's skips directly (no copy).
+
+    The ε-network's blocks follow the same layer switches (they are the SE(3) block without its
+    group branch), so turning off both the radial-kernel and the scale-invariant layer leaves
+    them reading no neighbour at all: the ε-network then ignores the prior.
     """
 
     radial_kernel_layer: bool = True
@@ -107,8 +112,10 @@ class DenoiserConfig:
     radii: per stage, NOCS units; large enough that balls around x_t at high noise (std ~1) still
     hold points of the prior or of x. downsampling: fps | uniform (the paper: plain downsampling, no SGS).
     time_frequency_base: the sinusoidal timestep embedding uses frequencies base^(-i / (d/2)),
-    i = 0..d/2-1 (the transformer / DDPM convention). The paper prints 1 / 10^(i/d), whose
-    frequencies all lie in [0.32, 1] rad per step; set the base to 10 ** 0.5 to get that spread.
+    i = 0..d/2-1 (the transformer / DDPM form). The default 100 lets the slowest pair turn by
+    about 1.3 rad over T = 100 steps; the transformer's 10000 suits T = 1000 and would leave
+    half the channels nearly constant here. The paper prints 1 / 10^(i/d), whose frequencies all
+    lie in [0.32, 1] rad per step; a base of 10 ** 0.5 gives that spread.
     """
 
     channels: int = 32
@@ -116,7 +123,7 @@ class DenoiserConfig:
     neighbours: int = 16
     kernel_points: int = 6
     time_channels: int = 32
-    time_frequency_base: float = 10000.0
+    time_frequency_base: float = 100.0
     downsampling: str = "fps"
 
     def __post_init__(self) -> None:

@@ -220,6 +220,7 @@ class RefinedDenoiser(nn.Module):
             self.latent_in = _one_by_one(latent_channels, c, zero)
             for p in base.parameters():
                 p.requires_grad_(False)
+                p.grad = None  # a stale pretraining gradient would still count in norms and optimisers
             self.copy = copy.deepcopy(base.down)
             self.copy[-1].drop_prior_update()  # only the copy's point features join the skips
             for p in self.copy.parameters():
@@ -227,6 +228,8 @@ class RefinedDenoiser(nn.Module):
             self.residual_out = nn.ModuleList(_one_by_one(c, c, zero) for _ in base.down)
         else:
             self.residual_out = nn.ModuleList(_one_by_one(latent_channels, c, zero) for _ in base.down)
+        reference = base.point_embedding[0].weight
+        self.to(device=reference.device, dtype=reference.dtype)  # new layers follow the base's dtype and device
 
     def forward(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor, latent: torch.Tensor
                 ) -> torch.Tensor:

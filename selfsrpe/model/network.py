@@ -34,6 +34,7 @@ from selfsrpe.model.embedding import masked_max, shared_mlp
 from selfsrpe.model.hypotheses import Selection, select_hypotheses
 from selfsrpe.model.point_ops import farthest_point_sample, gather_points
 from selfsrpe.model.pose_heads import PoseHypothesisHead, ScaleHypothesisHead
+from selfsrpe.model.sampling import kept_mask
 from selfsrpe.model.transformer import EncoderOutput, PriorAwarePyramidTransformer
 
 
@@ -159,8 +160,8 @@ class SelfSRPE(nn.Module):
                 latent: torch.Tensor | None = None) -> torch.Tensor:
         """eps_theta(x_t, [f,] P_r, t): the pretrained network before refinement, the refined one after.
 
-        After ``start_refinement()`` the latent is required (the locked pretrained network stays
-        reachable as ``self.denoiser``); before it, passing one is an error, since nothing reads it.
+        After ``start_refinement()`` the latent is required (the pretrained network stays reachable
+        as ``self.denoiser``); before it, passing one is an error, since nothing reads it.
         """
         if self.refined is None:
             if latent is not None:
@@ -168,7 +169,7 @@ class SelfSRPE(nn.Module):
             return self.denoiser(x_t, priors, t)
         if latent is None:
             raise ValueError("refinement started: pass the latent f (model.latent_code(encoded)); "
-                             "model.denoiser is the locked pretrained network")
+                             "model.denoiser is the pretrained network (locked unless trainable_copy is off)")
         return self.refined(x_t, priors, t, latent)
 
     @torch.no_grad()
@@ -199,7 +200,7 @@ class SelfSRPE(nn.Module):
             n = self.config.selection_points
             scored_shapes = gather_points(shapes, farthest_point_sample(shapes, min(n, shapes.shape[1])))
             keep = farthest_point_sample(batch.points, min(n, batch.points.shape[1]), batch.mask)
-            observed, observed_mask = gather_points(batch.points, keep), gather_points(batch.mask, keep)
+            observed, observed_mask = gather_points(batch.points, keep), kept_mask(batch.mask, keep)
         selection = select_hypotheses(scored_shapes, hyp.rotations, hyp.translations, hyp.scales, observed,
                                       observed_mask, pairing=self.config.pairing)
         return Estimate(rotation=selection.rotation, translation=selection.translation, scale=selection.scale,

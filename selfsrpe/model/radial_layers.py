@@ -77,8 +77,10 @@ class RadialKernelPointConv(nn.Module):
     out(x) = (1 / |N_x|) sum_{x_i in N_x} sum_k relu(1 - |x_i - x - x~_k| / sigma) W_k f_i
 
     KPConv sums over the ball; we divide by the number of valid neighbours so that magnitudes
-    do not depend on the density, which halves from stage to stage. sigma = 0.6 r lets every
-    point of the ball reach the centre or a surface kernel point.
+    do not depend on the density, which halves from stage to stage. sigma = 0.6 r: a neighbour
+    feeds every kernel point within 0.6 r of it (the centre point, if it lies that close; the
+    radial points near its direction otherwise). A neighbour far from all the data-chosen
+    kernel points (which can cluster on one side of the ball) contributes nothing.
     """
 
     def __init__(self, in_channels: int, out_channels: int, kernel_points: int, radius: float):
@@ -121,7 +123,8 @@ class ScaleInvariantGraphConv(nn.Module):
     unit radial direction, h_j = linear(h_j^k (x) r_j) (Eq. 9): a (C', 3) vector feature per node.
     The edge MLP phi_e sees the centre's features, h_j^k, the inner products of h_j with the
     ball's mean vector feature and the edge attribute alpha_ij = r_j . r_mean (the angular layout
-    of the kernel); the node MLP phi_h combines the centre with the summed messages (Eq. 10).
+    of the kernel); the node MLP phi_h combines the centre, the messages (averaged over the
+    valid radial points, Eq. 10 sums them) and the lengths of the mean vector features.
     Only unit directions and inner products enter, so the output does not change when the input
     coordinates are scaled (or rotated, or translated).
 

@@ -51,7 +51,8 @@ def uniform_sample(mask: torch.Tensor, count: int) -> torch.Tensor:
 
 def random_sample(mask: torch.Tensor, count: int, generator: torch.Generator | None) -> torch.Tensor:
     """(B, count) random valid points without replacement (padding last)."""
-    keys = torch.rand(mask.shape, generator=generator, device=mask.device).masked_fill(~mask, -1.0)
+    where = generator.device if generator is not None else mask.device
+    keys = torch.rand(mask.shape, generator=generator, device=where).to(mask.device).masked_fill(~mask, -1.0)
     return torch.topk(keys, count, dim=1).indices
 
 

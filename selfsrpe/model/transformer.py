@@ -17,8 +17,9 @@ One stage E_{l+1}:
    fixed icosahedral kernel, then the group convolution over group neighbours — which yields
    the stage's group feature map F^(l+1) (B, M, C, G).
 5. Multi-head attention: the prior's block features F_r' as queries, the centres' block
-   features F_l' as keys, their stage features F_l as values (Eq. 11), with LayerNorm, Linear,
-   ReLU and residuals. Its output has one row per prior point (Nr x d, as Eq. 11's shapes
+   features F_l' as keys, their stage features F_l as values (Eq. 11; torch's multi-head
+   attention scales by sqrt(d / heads), Eq. 11 by sqrt(d)), with LayerNorm, Linear, ReLU and
+   residuals. Its output has one row per prior point (Nr x d, as Eq. 11's shapes
    imply), so it updates the prior features carried to the next stage; the centres' features
    F_{l+1} come from the SE(3) block through the same residual / LayerNorm / feed-forward
    pattern, and reach the prior through the next stage's seeds and attention.
@@ -48,7 +49,7 @@ GROUP_ORDER = 60
 
 def ball_neighbours(query: torch.Tensor, reference: torch.Tensor, radius: float, k: int,
                     reference_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Up to k reference points strictly within ``radius`` of each query: (B, Q, k) indices, mask.
+    """Up to k reference points within ``radius`` (<= r) of each query: (B, Q, k) indices, mask.
 
     Unlike ``point_ops.ball_query`` an empty ball stays empty (all slots masked): a seed far from
     every observed point must not borrow a neighbour from across the object.
@@ -219,8 +220,12 @@ class TransformerStage(nn.Module):
         c = config.channels
         self.config, self.ablation = config, ablation
         self.block = SE3Block(c, radius, config.neighbours, config.kernel_points, ablation, group_branch=True,
-                              group_neighbours=config.group_neighbours)
+                              group_neighbours=config.group_neighbours, seed_branch=ablation.seed_points)
         self.attention = nn.MultiheadAttention(c, config.attention_heads, batch_first=True)
+        if not ablation.seed_points:
+            # Without seeds no convolution sees the prior: the centres attend to it instead, so the
+            # ablation removes the seeds, not the prior.
+            self.prior_to_centres = nn.MultiheadAttention(c, config.attention_heads, batch_first=True)
         self.prior_norm = nn.LayerNorm(c)
         self.prior_ff = FeedForward(c)
         self.centre_norm = nn.LayerNorm(c)
@@ -228,7 +233,13 @@ class TransformerStage(nn.Module):
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor, mask: torch.Tensor, prior_features: torch.Tensor,
                 generator: torch.Generator | None = None) -> StageOutput:
-        """(B, N, 3) points, (B, N, C) features, (B, N) mask, (B, Nr, C) prior features."""
+        """(B, N, 3) points, (B, N, C) features, (B, N) mask, (B, Nr, C) prior features.
+
+        The stage keeps ceil(N / 2) samples of the padded width N (fixed tensor shapes): a cloud
+        with fewer valid points than that keeps all of them, and padding fills the rest. Batches
+        built by ``InstanceBatch.from_clouds`` always have N = ``observed_points``, so an
+        instance's result does not depend on the other instances in its batch.
+        """
         count = math.ceil(xyz.shape[1] / 2)
         kept = sample_points(self.ablation.sampling, xyz, features, mask, prior_features, count, generator)
         centres, centre_features = gather_points(xyz, kept), gather_points(features, kept)
@@ -241,7 +252,10 @@ class TransformerStage(nn.Module):
         attended, _ = self.attention(block_prior, block_centres, centre_features, key_padding_mask=~centre_mask,
                                      need_weights=False)
         prior_next = self.prior_ff(self.prior_norm(block_prior + attended))
-        centre_next = self.centre_ff(self.centre_norm(centre_features + block_centres))
+        update = block_centres
+        if not self.ablation.seed_points:
+            update = update + self.prior_to_centres(block_centres, prior_features, prior_features, need_weights=False)[0]
+        centre_next = self.centre_ff(self.centre_norm(centre_features + update))
         return StageOutput(xyz=centres, mask=centre_mask, features=centre_next, group_features=group,
                            prior_features=prior_next, seeds=seeds, kept=kept)
 

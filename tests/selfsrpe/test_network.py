@@ -10,7 +10,7 @@ from selfsrpe.diffusion.sampler import ddpm_step, initial_points
 from selfsrpe.model.config import ConfigError, load_model_config
 from selfsrpe.model.denoiser import sinusoidal_embedding
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
-from selfsrpe.model.network import SelfSRPE
+from selfsrpe.model.network import InstanceBatch, SelfSRPE
 
 from model_fixtures import TINY, random_batch, tiny
 
@@ -104,6 +104,22 @@ def test_every_ablation_trains_and_infers(ablation):
     model = SelfSRPE(tiny(**ablation))
     batch = random_batch(dtype=torch.float32, valid=[64, 37])
     _training_loss(model, batch, latent_used=False).backward()
+    missing = {n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0}
+    last = f"encoder.stages.{len(TINY.encoder.radii) - 1}."
+    unused = {n for n, _ in model.named_parameters() if n.startswith("latent.") or any(
+        n.startswith(last + part) for part in ("block.seed_", "attention.", "prior_norm.", "prior_ff."))}
+    if not (ablation.get("radial_kernel_layer", True) or ablation.get("scale_invariant_layer", True)):
+        # Both invariant layers off: the ε-network's blocks (no group branch) read no neighbour,
+        # so its prior branch is dead by construction (see AblationConfig); the run must still work.
+        assert all(n.startswith(("denoiser.", "latent.", "encoder.")) for n in missing)
+    elif ablation.get("radial_kernel_layer", True):
+        assert missing == unused, sorted(missing ^ unused)  # no ablation leaves dead layers behind
+    else:
+        # Without the radial convolution, seed features reach the centres only if the radial-kernel
+        # choice (not differentiable) picks a seed, so the previous stage's prior update may or may
+        # not get a gradient on a given batch; everything else must.
+        prior_update = {n for n in missing if n.startswith(f"encoder.stages.{len(TINY.encoder.radii) - 2}.")}
+        assert missing - prior_update == unused, sorted((missing - prior_update) ^ unused)
     model.start_refinement()
     est = model.eval().estimate(batch, generator=torch.Generator().manual_seed(0))
     assert torch.isfinite(est.shape).all() and est.shape.shape == (2, TINY.shape_points, 3)
@@ -243,3 +259,42 @@ def test_instances_with_one_or_three_points_stay_finite(sampling):
     assert encoded.stages[-1].mask[1].sum() <= 3
     est = model.eval().estimate(random_batch(dtype=torch.float32, valid=[64, 1]), generator=torch.Generator())
     assert torch.isfinite(est.shape).all() and torch.isfinite(est.rotation).all() and (est.scale > 0).all()
+
+
+def test_refinement_follows_the_model_dtype_and_clears_stale_gradients(tmp_path):
+    from selfsrpe.model.checkpoint import load_checkpoint, save_checkpoint
+
+    torch.manual_seed(0)
+    model = SelfSRPE(TINY).double()
+    x_t, priors, t = (v.double() if v.is_floating_point() else v for v in _inputs())
+    model.epsilon(x_t, t, priors).sum().backward()
+    model.start_refinement()
+    assert all(p.grad is None for p in model.denoiser.parameters())
+    eps = model.epsilon(x_t, t, priors, torch.randn(2, TINY.encoder.latent_channels, dtype=torch.float64))
+    assert eps.dtype == torch.float64
+    restored, _ = load_checkpoint(save_checkpoint(model, tmp_path / "model.pt"))
+    assert next(restored.parameters()).dtype == torch.float64
+
+
+def test_without_seed_points_the_prior_still_shapes_the_features():
+    torch.manual_seed(0)
+    model = SelfSRPE(tiny(seed_points=False, sampling="fps")).eval()
+    batch = random_batch(dtype=torch.float32)
+    other = InstanceBatch(batch.points, batch.normals, batch.mask, torch.rand_like(batch.priors) - 0.5)
+    with torch.no_grad():
+        a = model.encode(batch)[0].stages[-1]
+        b = model.encode(other)[0].stages[-1]
+    assert a.seeds is None and not torch.allclose(a.features, b.features, atol=1e-5)
+
+
+def test_selection_counts_each_observed_point_once():
+    torch.manual_seed(0)
+    model = SelfSRPE(TINY).eval()  # selection_points 16 > the 3 valid points of instance 1
+    batch = random_batch(dtype=torch.float32, valid=[64, 3])
+    est = model.estimate(batch, generator=torch.Generator().manual_seed(0))
+    shape = est.shape[1:2]
+    from selfsrpe.model.point_ops import farthest_point_sample, gather_points
+    scored = gather_points(shape, farthest_point_sample(shape, TINY.selection_points))
+    posed = pose_shapes(scored, est.rotation[1:2, None], est.translation[1:2, None], est.scale[1:2, None])
+    expected = chamfer_squared(posed, batch.points[1:2, :3])[0, 0]
+    assert torch.allclose(est.selection.distance[1], expected, rtol=1e-5)
