@@ -74,11 +74,3 @@ def ball_query(query: torch.Tensor, reference: torch.Tensor, radius: float, k: i
     idx = torch.where(inside, idx, idx[..., :1].expand_as(idx))
     return idx, inside
 
-
-def feature_knn(query_features: torch.Tensor, reference_features: torch.Tensor, k: int,
-                reference_mask: torch.Tensor | None = None) -> torch.Tensor:
-    """(B, Q, k) indices of the k reference points closest in feature space (Euclidean)."""
-    d = torch.cdist(query_features, reference_features)
-    if reference_mask is not None:
-        d = d.masked_fill(~reference_mask[:, None, :], _FAR)
-    return torch.topk(d, k, dim=-1, largest=False).indices

@@ -57,6 +57,14 @@ def test_refinement_locks_the_base_and_trains_a_copy():
         model.start_refinement()
 
 
+def _unused_before_refining(model) -> set[str]:
+    """Parameters that nothing reads before refinement: the latent, and the prior features that
+    the last stage updates (the next stage would read them; there is none)."""
+    last = f"encoder.stages.{len(TINY.encoder.radii) - 1}."
+    return {n for n, _ in model.named_parameters() if n.startswith("latent.") or any(
+        n.startswith(last + part) for part in ("block.seed_", "attention.", "prior_norm.", "prior_ff."))}
+
+
 def _training_loss(model, batch, latent_used):
     encoded, centroid, extent = model.encode(batch)
     hyp = model.hypotheses(encoded, centroid, extent)
@@ -76,10 +84,7 @@ def test_gradients_reach_every_parameter_in_both_phases():
     batch = random_batch(dtype=torch.float32, valid=[64, 50])
     _training_loss(model, batch, latent_used=False).backward()
     missing = {n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0}
-    # Before refining nothing reads the latent, nor the prior features that the last stage updates.
-    last = f"encoder.stages.{len(TINY.encoder.radii) - 1}."
-    unused = {n for n, _ in model.named_parameters() if n.startswith("latent.") or any(
-        n.startswith(last + part) for part in ("block.seed_", "attention.", "prior_norm.", "prior_ff."))}
+    unused = _unused_before_refining(model)
     assert missing == unused, sorted(missing ^ unused)
     model.zero_grad(set_to_none=True)
     model.start_refinement()
@@ -105,9 +110,7 @@ def test_every_ablation_trains_and_infers(ablation):
     batch = random_batch(dtype=torch.float32, valid=[64, 37])
     _training_loss(model, batch, latent_used=False).backward()
     missing = {n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0}
-    last = f"encoder.stages.{len(TINY.encoder.radii) - 1}."
-    unused = {n for n, _ in model.named_parameters() if n.startswith("latent.") or any(
-        n.startswith(last + part) for part in ("block.seed_", "attention.", "prior_norm.", "prior_ff."))}
+    unused = _unused_before_refining(model)
     if not (ablation.get("radial_kernel_layer", True) or ablation.get("scale_invariant_layer", True)):
         # Both invariant layers off: the ε-network's blocks (no group branch) read no neighbour,
         # so its prior branch is dead by construction (see AblationConfig); the run must still work.

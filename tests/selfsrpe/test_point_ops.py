@@ -1,6 +1,6 @@
 import torch
 
-from selfsrpe.model.point_ops import ball_query, farthest_point_sample, feature_knn, gather_points, knn
+from selfsrpe.model.point_ops import ball_query, farthest_point_sample, gather_points, knn
 
 
 def test_fps_spreads_out_and_skips_padding():
@@ -40,8 +40,6 @@ def test_ball_query_masks_points_outside_the_radius():
     assert idx[0, 0, 2].item() == 0  # padded with the nearest
 
 
-def test_gather_and_feature_knn():
+def test_gather_points():
     values = torch.arange(12.0).view(1, 4, 3)
     assert torch.equal(gather_points(values, torch.tensor([[[3, 0]]])), values[:, [3, 0]].view(1, 1, 2, 3))
-    f = torch.tensor([[[0.0], [10.0], [1.0]]])
-    assert feature_knn(torch.tensor([[[0.9]]]), f, 2)[0, 0].tolist() == [2, 0]
