@@ -103,13 +103,25 @@ class Hypotheses:
 
 @dataclasses.dataclass
 class Estimate:
-    """The network's answer per instance: the selected hypotheses and the canonical shape (K, M, 3)."""
+    """The network's answer per instance: the canonical shape (K, M, 3) and the selected hypotheses."""
 
-    rotation: torch.Tensor
-    translation: torch.Tensor
-    scale: torch.Tensor
     shape: torch.Tensor
     selection: Selection
+
+    @property
+    def rotation(self) -> torch.Tensor:
+        """(K, 3, 3) NOCS -> camera."""
+        return self.selection.rotation
+
+    @property
+    def translation(self) -> torch.Tensor:
+        """(K, 3) metres, camera frame."""
+        return self.selection.translation
+
+    @property
+    def scale(self) -> torch.Tensor:
+        """(K,) bounding-box diagonal, metres."""
+        return self.selection.scale
 
 
 class SelfSRPE(nn.Module):
@@ -203,5 +215,4 @@ class SelfSRPE(nn.Module):
             observed, observed_mask = gather_points(batch.points, keep), kept_mask(batch.mask, keep)
         selection = select_hypotheses(scored_shapes, hyp.rotations, hyp.translations, hyp.scales, observed,
                                       observed_mask, pairing=self.config.pairing)
-        return Estimate(rotation=selection.rotation, translation=selection.translation, scale=selection.scale,
-                        shape=shapes, selection=selection)
+        return Estimate(shape=shapes, selection=selection)
