@@ -1,7 +1,17 @@
 #!/usr/bin/env bash
 # Sets up a fresh machine: system libraries for offscreen EGL rendering and open3d, then a
-# virtual environment in .venv with the project installed (editable) and its test tools.
-# Idempotent: re-running it only installs what is missing.
+# virtual environment in .venv holding exactly what requirements.lock pins (every direct and
+# transitive dependency, version and sha256), and the project itself, editable.
+#
+# Nothing is resolved here: the lock is installed as written, so a fresh machine next month gets
+# the same packages as this one today. uv, the installer, is itself pinned with hashes in
+# requirements-bootstrap.lock and kept in .tools/. Regenerate the locks with
+# scripts/update_lock.sh; try the newest allowed releases with scripts/check_latest.sh.
+#
+# Idempotent: a re-run installs nothing unless a lock file or pyproject.toml changed.
+# Environment: PYTHON (default python3, must be 3.11: the lock is for CPython 3.11 on x86_64
+# Linux with glibc >= 2.35), TORCH_FIND_LINKS (a folder or page holding the torch 2.13.0+cpu
+# wheel; default /opt/wheels, where this project's machines keep it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -17,14 +27,42 @@ if [ ${#need_apt[@]} -gt 0 ]; then
 fi
 
 PY=${PYTHON:-python3}
+if ! "$PY" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+  echo "[setup] error: $PY is Python $("$PY" -c 'import platform; print(platform.python_version())'); requirements.lock is for Python 3.11 (set PYTHON=...)" >&2
+  exit 1
+fi
+FIND_LINKS=${TORCH_FIND_LINKS:-/opt/wheels}
+case "$FIND_LINKS" in
+  http://*|https://*) ;;
+  *) if ! ls "$FIND_LINKS"/torch-2.13.0+cpu-*.whl >/dev/null 2>&1; then
+       echo "[setup] error: no torch-2.13.0+cpu wheel in $FIND_LINKS; set TORCH_FIND_LINKS to a folder or page that has it" >&2
+       exit 1
+     fi ;;
+esac
+export UV_PYTHON_DOWNLOADS=never UV_NO_PROGRESS=1
+
+# The installer, from its own hashed lock.
+tools_stamp=.tools/.installed-$(sha256sum requirements-bootstrap.lock | cut -c1-16)
+if [ ! -f "$tools_stamp" ]; then
+  echo "[setup] installing uv into .tools (requirements-bootstrap.lock)"
+  rm -rf .tools
+  "$PY" -m venv .tools
+  .tools/bin/python -m pip install -q --disable-pip-version-check --no-deps --require-hashes \
+    -r requirements-bootstrap.lock
+  touch "$tools_stamp"
+fi
+UV=.tools/bin/uv
+
 if [ ! -x .venv/bin/python ]; then
   echo "[setup] creating .venv"
-  "$PY" -m venv .venv
+  "$UV" venv -q --python "$PY" .venv
 fi
-stamp=.venv/.installed-$(sha256sum pyproject.toml | cut -c1-16)
+stamp=.venv/.installed-$(cat requirements.lock pyproject.toml | sha256sum | cut -c1-16)
 if [ ! -f "$stamp" ]; then
-  echo "[setup] pip install -e .[dev] (torch==2.13.0 CPU build)"
-  .venv/bin/pip install -q --disable-pip-version-check "torch==2.13.0"
-  .venv/bin/pip install -q --disable-pip-version-check -e ".[dev]"
-  rm -f .venv/.installed-*; touch "$stamp"
+  echo "[setup] installing requirements.lock into .venv, then the project (editable)"
+  rm -f .venv/.installed-*
+  "$UV" pip sync -q --python .venv/bin/python --require-hashes --find-links "$FIND_LINKS" requirements.lock
+  # The build backend (setuptools) comes from the lock too: no unpinned build environment.
+  "$UV" pip install -q --python .venv/bin/python --no-deps --no-build-isolation -e .
+  touch "$stamp"
 fi

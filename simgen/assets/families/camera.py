@@ -136,8 +136,9 @@ def hump(params: dict[str, float]) -> mf.Manifold:
 def lens(params: dict[str, float]) -> list[mf.Manifold]:
     """Mount ring and (slightly flared) barrel along +z, starting just inside the front face."""
     axis = (params["lens_x"], params["lens_y"], params["body_depth"] - EMBED)
-    mount = mf.Manifold.cylinder(params["mount_length"] + EMBED, params["mount_radius"],
-                                 circular_segments=LENS_SEGMENTS)
+    # The segment count goes positionally: manifold3d 3.x names it ``circular_segments``, 4.x
+    # ``quality`` (an int is a segment count in both).
+    mount = mf.Manifold.cylinder(params["mount_length"] + EMBED, params["mount_radius"], -1.0, LENS_SEGMENTS)
     barrel = mf.Manifold.cylinder(params["lens_length"] + EMBED, params["lens_radius"],
-                                  params["lens_radius"] * params["lens_flare"], circular_segments=LENS_SEGMENTS)
+                                  params["lens_radius"] * params["lens_flare"], LENS_SEGMENTS)
     return [mount.translate(axis), barrel.translate(axis)]
