@@ -26,32 +26,7 @@ if [ ${#need_apt[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
 fi
 
-PY=${PYTHON:-python3}
-if ! "$PY" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
-  echo "[setup] error: $PY is Python $("$PY" -c 'import platform; print(platform.python_version())'); requirements.lock is for Python 3.11 (set PYTHON=...)" >&2
-  exit 1
-fi
-FIND_LINKS=${TORCH_FIND_LINKS:-/opt/wheels}
-case "$FIND_LINKS" in
-  http://*|https://*) ;;
-  *) if ! ls "$FIND_LINKS"/torch-2.13.0+cpu-*.whl >/dev/null 2>&1; then
-       echo "[setup] error: no torch-2.13.0+cpu wheel in $FIND_LINKS; set TORCH_FIND_LINKS to a folder or page that has it" >&2
-       exit 1
-     fi ;;
-esac
-export UV_PYTHON_DOWNLOADS=never UV_NO_PROGRESS=1
-
-# The installer, from its own hashed lock.
-tools_stamp=.tools/.installed-$(sha256sum requirements-bootstrap.lock | cut -c1-16)
-if [ ! -f "$tools_stamp" ]; then
-  echo "[setup] installing uv into .tools (requirements-bootstrap.lock)"
-  rm -rf .tools
-  "$PY" -m venv .tools
-  .tools/bin/python -m pip install -q --disable-pip-version-check --no-deps --require-hashes \
-    -r requirements-bootstrap.lock
-  touch "$tools_stamp"
-fi
-UV=.tools/bin/uv
+source scripts/_uv.sh
 
 if [ ! -x .venv/bin/python ]; then
   echo "[setup] creating .venv"
