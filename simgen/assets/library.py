@@ -15,8 +15,12 @@ import trimesh
 
 from simgen.assets.base import Asset
 from simgen.assets.families import FAMILIES, make_procedural_asset
+from simgen.assets.seeds import name_key
 from simgen.assets.user_meshes import load_user_meshes
 from simgen.recipe import AssetsConfig
+
+#: Stream tag of the procedural pool draws (keeps them apart from other streams of the same seed).
+POOL_STREAM = 0xA55E7
 
 
 @dataclasses.dataclass
@@ -37,7 +41,11 @@ class AssetPool:
 
 
 def build_asset_pool(config: AssetsConfig, categories: tuple[str, ...], seed: int) -> AssetPool:
-    """Build the pool for ``categories``: procedural draws from ``seed`` or a user mesh folder."""
+    """Build the pool for ``categories``: procedural draws from ``seed`` or a user mesh folder.
+
+    Each procedural instance has its own stream (``instance_rng``), so a category's assets
+    depend only on the seed, the category name and the instance index.
+    """
     if config.source == "folder":
         loaded = load_user_meshes(config.user_mesh_root, categories=categories, lenient=config.lenient)
         by_cat: dict[str, list[Asset]] = {c: [] for c in categories}
@@ -50,15 +58,23 @@ def build_asset_pool(config: AssetsConfig, categories: tuple[str, ...], seed: in
             )
         return AssetPool({c: sorted(v, key=lambda a: a.asset_id) for c, v in by_cat.items()}, loaded.skipped)
     by_cat = {}
-    for ci, category in enumerate(categories):
-        # One independent stream per category, so adding a category does not change the others.
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA55E7, ci]))
+    for category in categories:
         family = FAMILIES[category]
         by_cat[category] = [
-            make_procedural_asset(category, family.sample_params(rng), f"{category}-{k:04d}")
+            make_procedural_asset(category, family.sample_params(instance_rng(seed, category, k)), f"{category}-{k:04d}")
             for k in range(config.instances_per_category)
         ]
     return AssetPool(by_cat)
+
+
+def instance_rng(seed: int, category: str, index: int) -> np.random.Generator:
+    """The generator of procedural instance ``index`` of ``category`` in a dataset of ``seed``.
+
+    Keyed by the category's name and the instance index, never by a position in the recipe's
+    category list: an instance does not change when other categories are listed, reordered or
+    left out, nor when ``instances_per_category`` grows.
+    """
+    return np.random.default_rng(np.random.SeedSequence([seed, POOL_STREAM, name_key(category), index]))
 
 
 def farthest_point_sample(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
