@@ -5,6 +5,10 @@ From a (noisy) depth image and a (noisy) instance mask: for each instance with a
 drawn from its visible pixels (with replacement only when there are fewer pixels than points),
 in the OpenCV camera frame (metres), with normals estimated from the depth points (unit, facing
 the camera) and the visible pixel count.
+
+The draw is stable: every pixel of the view gets one random priority and an instance keeps its
+``points_per_instance`` lowest-priority pixels, so a pixel that joins or leaves an instance's mask
+changes at most one of its points instead of redrawing the whole cloud.
 """
 
 from __future__ import annotations
@@ -39,6 +43,19 @@ def estimate_normals(points: np.ndarray, neighbours: int = 16) -> np.ndarray:
     return normals
 
 
+def stable_pixel_draw(priorities: np.ndarray, count: int) -> np.ndarray:
+    """(count,) indices into ``priorities`` (one per visible pixel): the ``count`` lowest, in order.
+
+    With fewer pixels than ``count`` every pixel is taken and the priority order repeats
+    (the draw "with replacement"). Adding or removing one pixel changes at most one index of a
+    draw without repetition.
+    """
+    order = np.argsort(priorities, kind="stable")
+    if len(order) >= count:
+        return order[:count]
+    return order[np.arange(count) % len(order)]
+
+
 def extract_instances(
     depth: np.ndarray,
     instance_ids: np.ndarray,
@@ -55,14 +72,17 @@ def extract_instances(
         instance_ids: (H, W) int32 mask image (0 = background).
         K: (3, 3) intrinsics.
         categories: instance id -> category of the instances in the scene.
+        rng: the view's point-draw generator; exactly one (H, W) uniform draw is taken from it,
+            whatever the masks hold.
     """
+    priority = rng.random(depth.shape)
     valid = depth > 0
     out = []
     for inst in sorted(categories):
         rows, cols = np.nonzero((instance_ids == inst) & valid)
         if len(rows) < min_visible_pixels:
             continue
-        pick = rng.choice(len(rows), size=points_per_instance, replace=len(rows) < points_per_instance)
+        pick = stable_pixel_draw(priority[rows, cols], points_per_instance)
         points = backproject(depth, K, rows[pick], cols[pick])
         out.append(
             InstanceObservation(

@@ -1,9 +1,13 @@
 """PyBullet adapter: drop a scene's objects on the table, settle them, check the result.
 
-One ``PhysicsWorld`` per worker process keeps its DIRECT-mode client, the table and the
-collision shapes of the assets it has seen, and removes the bodies after each scene. It reads
-and writes poses of the *mesh* frame: PyBullet reports a body's centre-of-mass (inertial) frame,
-which is converted here, in one place.
+A ``PhysicsWorld`` is one DIRECT-mode client with the table. ``SceneSettler`` settles every
+scene in a brand-new world: Bullet's state (body and shape ids, the broadphase pair cache and
+its order) would otherwise depend on which scenes the same client simulated before, and with it
+the settled poses at the 1e-5 level (bullet3 issues #2746, #4613) — enough to flip a mask pixel.
+Only client-independent numbers (mass, inertia) are kept across scenes.
+
+Poses are read and written in the *mesh* frame: PyBullet reports a body's centre-of-mass
+(inertial) frame, which is converted here, in one place.
 """
 
 from __future__ import annotations
@@ -29,8 +33,9 @@ REJECT_NOT_SETTLED = "not_settled"
 
 
 @dataclasses.dataclass(frozen=True)
-class _BodyModel:
-    collision_shape: int
+class _InertialModel:
+    """Client-independent mass properties of one asset at its metric scale."""
+
     mass: float
     #: Inertial (centre-of-mass, principal-axes) frame in the mesh frame, metres.
     inertial_in_mesh: np.ndarray
@@ -47,10 +52,45 @@ class SettleResult:
     max_penetration: float
 
 
-class PhysicsWorld:
-    """A PyBullet DIRECT world with a table whose top is the plane z = 0."""
+def inertial_model(asset: Asset, density: float) -> _InertialModel:
+    """Mass (kg) and principal inertia of ``asset`` at its metric scale, solid of ``density``."""
+    metric = asset.mesh.copy()
+    metric.apply_scale(asset.metric_scale)
+    metric.density = density
+    axes = np.array(metric.principal_inertia_vectors, dtype=float).T  # columns: principal axes
+    if np.linalg.det(axes) < 0:
+        axes[:, 2] *= -1
+    return _InertialModel(
+        mass=float(metric.mass),
+        inertial_in_mesh=make_transform(axes, metric.center_mass),
+        principal_inertia=np.asarray(metric.principal_inertia_components, float),
+    )
+
+
+class SceneSettler:
+    """Settles scenes one after another, each in a new ``PhysicsWorld`` (order-independent)."""
 
     def __init__(self, table: TableConfig, config: PhysicsConfig, cache_dir: Path | None = None):
+        self.table = table
+        self.config = config
+        self.cache_dir = cache_dir
+        self._inertials: dict[str, _InertialModel] = {}
+
+    def settle(self, objects: list[SceneObject]) -> SettleResult:
+        """``PhysicsWorld.settle`` in a fresh world: the result depends on ``objects`` alone."""
+        with PhysicsWorld(self.table, self.config, self.cache_dir, self._inertials) as world:
+            return world.settle(objects)
+
+
+class PhysicsWorld:
+    """A PyBullet DIRECT world with a table whose top is the plane z = 0.
+
+    ``inertials`` may be shared between worlds (it holds no client state); collision shapes
+    belong to this world's client.
+    """
+
+    def __init__(self, table: TableConfig, config: PhysicsConfig, cache_dir: Path | None = None,
+                 inertials: dict[str, _InertialModel] | None = None):
         self.table = table
         self.config = config
         self.cache_dir = cache_dir
@@ -62,45 +102,46 @@ class PhysicsWorld:
         shape = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
         self.table_body = self.client.createMultiBody(0, shape, basePosition=[0, 0, -table.thickness / 2])
         self.client.changeDynamics(self.table_body, -1, **self._friction())
-        self._models: dict[str, _BodyModel] = {}
+        self._inertials = {} if inertials is None else inertials
+        self._shapes: dict[str, int] = {}
 
     def close(self) -> None:
         self.client.disconnect()
+
+    def __enter__(self) -> "PhysicsWorld":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def _friction(self) -> dict[str, float]:
         c = self.config
         return {"lateralFriction": c.lateral_friction, "rollingFriction": c.rolling_friction,
                 "spinningFriction": c.spinning_friction}
 
-    def _model(self, asset: Asset) -> _BodyModel:
-        model = self._models.get(asset.asset_id)
+    def _inertial(self, asset: Asset) -> _InertialModel:
+        model = self._inertials.get(asset.asset_id)
         if model is None:
+            model = self._inertials[asset.asset_id] = inertial_model(asset, self.config.density)
+        return model
+
+    def _collision_shape(self, asset: Asset) -> int:
+        shape = self._shapes.get(asset.asset_id)
+        if shape is None:
             s = asset.metric_scale
             path = collision_mesh_path(asset, self.cache_dir)
             shape = self.client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path), meshScale=[s, s, s])
-            metric = asset.mesh.copy()
-            metric.apply_scale(s)
-            metric.density = self.config.density
-            axes = np.array(metric.principal_inertia_vectors, dtype=float).T  # columns: principal axes
-            if np.linalg.det(axes) < 0:
-                axes[:, 2] *= -1
-            model = _BodyModel(
-                collision_shape=shape,
-                mass=float(metric.mass),
-                inertial_in_mesh=make_transform(axes, metric.center_mass),
-                principal_inertia=np.asarray(metric.principal_inertia_components, float),
-            )
-            self._models[asset.asset_id] = model
-        return model
+            self._shapes[asset.asset_id] = shape
+        return shape
 
     def add_body(self, asset: Asset, nocs_to_world: np.ndarray) -> int:
         """Create a body whose mesh frame is at ``nocs_to_world``; returns the body id."""
-        model = self._model(asset)
+        model = self._inertial(asset)
         pos, quat = to_pos_quat(nocs_to_world)
         ipos, iquat = to_pos_quat(model.inertial_in_mesh)
         body = self.client.createMultiBody(
             baseMass=model.mass,
-            baseCollisionShapeIndex=model.collision_shape,
+            baseCollisionShapeIndex=self._collision_shape(asset),
             basePosition=pos,
             baseOrientation=quat,
             baseInertialFramePosition=ipos,
@@ -113,7 +154,7 @@ class PhysicsWorld:
         """Mesh-frame (NOCS-to-world) pose of a body; PyBullet reports the inertial frame."""
         pos, quat = self.client.getBasePositionAndOrientation(body)
         world_from_inertial = from_pos_quat(pos, quat)
-        return world_from_inertial @ invert(self._models[asset.asset_id].inertial_in_mesh)
+        return world_from_inertial @ invert(self._inertial(asset).inertial_in_mesh)
 
     def settle(self, objects: list[SceneObject]) -> SettleResult:
         """Drop ``objects`` from their current poses, simulate until at rest, then check.

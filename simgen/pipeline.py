@@ -2,9 +2,11 @@
 
 ``SceneGenerator`` lives in one worker process: it owns a physics world and a renderer and
 turns a scene index into two dicts of arrays (observations and ground truth) ready to write.
-Everything random comes from the scene's own generator, seeded by
-``SeedSequence([dataset_seed, scene_index])``, so the result does not depend on which worker
-made it or in what order.
+Everything random comes from the scene's own generators: ``SeedSequence([dataset_seed,
+scene_index])`` for layout, physics draws and cameras, and ``SeedSequence([dataset_seed,
+scene_index, view])`` (spawned into sensor noise and point draw) for each view. Each scene is
+settled in a fresh physics world. So the result does not depend on which worker made it, in
+what order, or which scenes came before.
 """
 
 from __future__ import annotations
@@ -16,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
+from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.assets.base import PART_HANDLE
 from simgen.assets.library import AssetPool
 from simgen.camera import Intrinsics, sample_camera_to_world
 from simgen.observations import extract_instances
-from simgen.physics import PhysicsWorld
+from simgen.physics import SceneSettler
 from simgen.placement import PlacementError, place_objects
 from simgen.recipe import Recipe
 from simgen.render import DepthRenderer
@@ -37,7 +40,7 @@ class SceneRejected(RuntimeError):
 
 def symmetry_label(category: str) -> str:
     """'y' (symmetric about NOCS y), 'y_unless_handle_visible' (mug) or 'none'."""
-    if category in ("bottle", "bowl", "can"):
+    if category in Y_SYMMETRIC_CATEGORIES:
         return "y"
     if category == "mug":
         return "y_unless_handle_visible"
@@ -45,7 +48,14 @@ def symmetry_label(category: str) -> str:
 
 
 def scene_rng(seed: int, index: int) -> np.random.Generator:
+    """The scene's generator: layout, physics draws and cameras."""
     return np.random.default_rng(np.random.SeedSequence([seed, index]))
+
+
+def view_rngs(seed: int, index: int, view: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """(sensor noise, point draw) generators of one view, independent of every other view."""
+    sensor, points = np.random.SeedSequence([seed, index, view]).spawn(2)
+    return np.random.default_rng(sensor), np.random.default_rng(points)
 
 
 @dataclasses.dataclass
@@ -70,7 +80,7 @@ class SceneGenerator:
         self.seed = seed
         cam = recipe.camera
         self.intrinsics = Intrinsics(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
-        self.physics = PhysicsWorld(recipe.table, recipe.physics, cache_dir)
+        self.physics = SceneSettler(recipe.table, recipe.physics, cache_dir)
         if renderer == "pyrender":
             self.renderer = DepthRenderer(self.intrinsics, recipe.table, cam.znear, cam.zfar)
         elif renderer == "tiny":
@@ -87,7 +97,6 @@ class SceneGenerator:
         self._category_p = weights / weights.sum()
 
     def close(self) -> None:
-        self.physics.close()
         self.renderer.close()
 
     def draw_objects(self, rng: np.random.Generator) -> list[SceneObject]:
@@ -153,10 +162,11 @@ class SceneGenerator:
             timing["render"] += time.perf_counter() - t0
 
             t0 = time.perf_counter()
-            depth = apply_depth_model(view.depth, recipe.sensor, rng)
-            mask = apply_mask_noise(view.instance_ids, view.depth, recipe.sensor.mask_noise_max_pixels, rng)
+            sensor_rng, points_rng = view_rngs(self.seed, index, v)
+            depth = apply_depth_model(view.depth, recipe.sensor, sensor_rng)
+            mask = apply_mask_noise(view.instance_ids, view.depth, recipe.sensor.mask_noise_max_pixels, sensor_rng)
             instances = extract_instances(
-                depth, mask, K, categories, obs_cfg.points_per_instance, obs_cfg.min_visible_pixels, rng
+                depth, mask, K, categories, obs_cfg.points_per_instance, obs_cfg.min_visible_pixels, points_rng
             )
             timing["clouds"] += time.perf_counter() - t0
             num_observed += len(instances)

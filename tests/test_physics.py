@@ -30,7 +30,7 @@ def test_pose_is_read_in_mesh_frame_not_centre_of_mass(world, mug):
     body = world.add_body(mug, pose)
     try:
         assert np.allclose(world.mesh_pose(body, mug), pose, atol=1e-9)
-        com_offset = np.linalg.norm(world._models[mug.asset_id].inertial_in_mesh[:3, 3])
+        com_offset = np.linalg.norm(world._inertial(mug).inertial_in_mesh[:3, 3])
         assert com_offset > 1e-3, "test needs an asset whose centre of mass is off its mesh origin"
     finally:
         world.client.removeBody(body)
