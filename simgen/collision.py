@@ -1,14 +1,17 @@
 """Collision geometry for physics: convex hull for convex assets, V-HACD decomposition otherwise.
 
 Decompositions are computed once per mesh and cached on disk, keyed by a hash of the NOCS
-mesh and of the decomposition settings, in ``cache_dir`` (default ``$SIMGEN_CACHE`` or
+mesh, of the decomposition settings and of the pybullet version (V-HACD ships inside pybullet,
+so a new pybullet may decompose differently), in ``cache_dir`` (default ``$SIMGEN_CACHE`` or
 ``~/.cache/simgen``). The files hold NOCS-frame geometry; physics scales them by the asset's
 metric scale.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib.metadata
 import os
 import tempfile
 from pathlib import Path
@@ -28,12 +31,28 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("SIMGEN_CACHE", Path.home() / ".cache" / "simgen"))
 
 
-def mesh_digest(mesh: trimesh.Trimesh) -> str:
-    """Content hash of a mesh's geometry (vertices rounded to float32, faces)."""
+@functools.cache
+def pybullet_version() -> str:
+    """The installed pybullet's version, which is also the version of its bundled V-HACD."""
+    try:
+        return importlib.metadata.version("pybullet")
+    except importlib.metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def mesh_digest(mesh: trimesh.Trimesh, bullet_version: str | None = None) -> str:
+    """Cache key of a mesh's collision shape (24 hex digits).
+
+    Hashes the geometry (vertices rounded to float32, faces) and everything that decides what
+    shape it gets: the V-HACD settings, the convexity threshold and ``bullet_version``, the
+    pybullet version (default: the installed one).
+    """
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float32).tobytes())
     h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
     h.update(repr(sorted(VHACD_SETTINGS.items())).encode())
+    h.update(repr(CONVEX_VOLUME_RATIO).encode())
+    h.update(f"pybullet {bullet_version or pybullet_version()}".encode())
     return h.hexdigest()[:24]
 
 
