@@ -1,10 +1,12 @@
 """Dataset generation: asset pool, priors, ground-truth assets, then scenes in worker processes.
 
-Crash safety: every scene file is written atomically (temporary file + rename), ground truth
-first and observations last, so a scene counts as done exactly when its observation file exists
-next to its ground truth. ``resume=True`` finishes an interrupted run: it checks that the
-recipe and seed match the manifest and makes only the missing scenes. Per-scene seeds make the
-output independent of the number of workers.
+Crash safety: every file is written atomically (temporary file + rename), ground truth first and
+observations last. A scene belongs to the dataset once the manifest records it: its checksums
+and its statistics arrive in the same atomic manifest update, refreshed as scenes finish, so the
+totals always match the scenes on record. ``resume=True`` finishes an interrupted run: it checks
+that the recipe and seed match the manifest, verifies the checksums of the scenes it keeps,
+and makes the rest (unrecorded scenes and bad ones, which it names). Per-scene seeds make the
+output independent of the number of workers and of interruptions.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import json
 import multiprocessing
 import os
 import time
+import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +29,26 @@ from simgen.assets.library import AssetPool, build_asset_pool, category_prior
 from simgen.collision import collision_mesh_path
 from simgen.config import as_plain_dict
 from simgen.dataset import layout
-from simgen.dataset.manifest import FORMAT_VERSION, file_sha256, read_manifest, software_versions, write_manifest
+from simgen.dataset.manifest import (
+    FORMAT_VERSION,
+    file_sha256,
+    read_manifest,
+    scene_entry,
+    software_versions,
+    total_statistics,
+    utc_now,
+    write_manifest,
+)
 from simgen.dataset.npz import write_npz
+from simgen.dataset.verify import scene_file_problems
 from simgen.recipe import Recipe, recipe_from_mapping
+
+
+#: The manifest is rewritten after a scene once this many seconds have passed since the last
+#: update, and at least this many times the last update took: small manifests stay current (a
+#: crash loses almost nothing), large ones cost at most about 1/20 of the run.
+_MANIFEST_MIN_INTERVAL_S = 0.25
+_MANIFEST_COST_FACTOR = 20.0
 
 
 class DatasetError(RuntimeError):
@@ -46,6 +67,10 @@ class GenerationSummary:
     observed_instances: int
     stage_seconds: dict[str, float]
     bytes_on_disk: int
+    #: Kept scenes whose files were missing or failed their checksum, written again.
+    scenes_rewritten: list[int] = dataclasses.field(default_factory=list)
+    #: The dataset's totals (``manifest["statistics"]``), over every recorded scene of every run.
+    totals: dict = dataclasses.field(default_factory=dict)
 
     @property
     def scenes_per_second(self) -> float:
@@ -57,8 +82,13 @@ class GenerationSummary:
         return (
             f"Generated {self.scenes_made} scenes in {self.seconds:.1f} s ({self.scenes_per_second:.2f} scenes/s)"
             + (f", {self.scenes_resumed} already done" if self.scenes_resumed else "")
+            + (f", {len(self.scenes_rewritten)} rewritten (bad files: {', '.join(f'scene_{i:06d}' for i in self.scenes_rewritten)})"
+               if self.scenes_rewritten else "")
             + f"; {self.scenes_total} scenes in {self.out}. Rejected draws: {rej}. "
-            f"Objects placed: {self.objects}, observed instance views: {self.observed_instances}. "
+            f"Objects placed: {self.objects}, observed instance views: {self.observed_instances}"
+            + (f" (dataset: {self.totals.get('objects')} objects, {self.totals.get('observed_instance_views')} observed)"
+               if self.scenes_resumed and self.totals else "")
+            + ". "
             f"Per scene: {stages or 'n/a'}. Size on disk: {self.bytes_on_disk / 2**20:.1f} MiB."
         )
 
@@ -171,19 +201,42 @@ def _scene_task(index: int) -> dict:
 # ---- orchestration -----------------------------------------------------------------------
 
 
-def completed_scenes(out: Path) -> set[int]:
-    """Indices whose observation and ground-truth files both exist (temporary files ignored)."""
-    done = set()
-    for p in (out / layout.OBSERVATIONS).glob("scene_*.npz"):
-        i = layout.scene_index(p.name)
-        if layout.ground_truth_path(out, i).exists():
-            done.add(i)
-    return done
-
-
 def _remove_partial_files(out: Path) -> None:
     for p in out.rglob(".tmp-*"):
         p.unlink()
+
+
+def _kept_scenes(out: Path, manifest: dict, indices: range, progress: bool) -> tuple[set[int], dict[int, list[str]]]:
+    """Scenes of ``indices`` a resume keeps, and those it must write again (index -> problems).
+
+    Kept: recorded in the manifest with both files present and matching its checksums. A bad
+    scene loses its manifest entry here, so no manifest ever claims it while it is redone.
+    Scenes with files but no entry (finished after a killed run's last manifest update) are
+    simply made again: the same seed gives the same bytes.
+    """
+    kept, bad = set(), {}
+    recorded = [i for i in indices if layout.scene_name(i) in manifest["scenes"]]
+    for i in tqdm(recorded, desc="checking kept scenes", unit="scene", disable=not progress, leave=False):
+        name = layout.scene_name(i)
+        problems = scene_file_problems(out, i, manifest["scenes"][name])
+        if problems:
+            bad[i] = [str(p) for p in problems]
+            del manifest["scenes"][name]
+            manifest["scene_stage_seconds"].pop(name, None)
+        else:
+            kept.add(i)
+    return kept, bad
+
+
+def _refresh_statistics(manifest: dict, pool: AssetPool | None = None) -> None:
+    """Totals from the per-scene records (and the pool, once known); status from coverage."""
+    stats = manifest["statistics"]
+    stats.update(total_statistics(manifest))
+    if pool is not None:
+        stats["asset_pool"] = {c: [a.asset_id for a in v] for c, v in pool.by_category.items()}
+        stats["skipped_user_meshes"] = [list(s) for s in pool.skipped]
+    complete = all(layout.scene_name(i) in manifest["scenes"] for i in range(manifest["num_scenes"]))
+    manifest["status"] = "complete" if complete else "incomplete"
 
 
 def generate_dataset(
@@ -195,8 +248,14 @@ def generate_dataset(
     resume: bool = False,
     cache_dir: str | Path | None = None,
     progress: bool = True,
+    command: Sequence[str] | None = None,
 ) -> GenerationSummary:
-    """Generate ``num_scenes`` scenes of ``recipe`` into ``out`` (see README, "Dataset format")."""
+    """Generate ``num_scenes`` scenes of ``recipe`` into ``out`` (see README, "Dataset format").
+
+    ``resume``: complete the dataset in ``out`` (same recipe and seed); the scenes it keeps are
+    checked against the manifest's checksums and a bad one is written again, with a warning naming
+    its file. ``command``: the command line, recorded in this run's manifest record.
+    """
     if num_scenes < 1:
         raise ValueError(f"num_scenes must be >= 1, got {num_scenes}")
     if workers < 1:
@@ -210,6 +269,11 @@ def generate_dataset(
         if not resume:
             raise DatasetError(f"{out}: already holds a dataset; pass --resume to complete it, or choose another --out")
         previous = read_manifest(out)
+        if previous["format_version"] != FORMAT_VERSION:
+            raise DatasetError(
+                f"{manifest_path}: format_version {previous['format_version']} (an older simgen) can be read but not "
+                f"resumed, since its statistics were not kept per scene; generate into a new --out"
+            )
         if previous["seed"] != seed:
             raise DatasetError(f"{out}: was generated with --seed {previous['seed']}, not {seed}; resume needs the same seed")
         if recipe_from_mapping(previous["recipe"], f"{manifest_path}: recipe") != recipe:
@@ -219,86 +283,105 @@ def generate_dataset(
     _check_writable(out)
     _remove_partial_files(out)
 
+    run = {
+        "started": utc_now(),
+        "finished": None,  # stays null when the run is killed
+        "command": list(command) if command is not None else None,
+        "options": {"num_scenes": num_scenes, "seed": seed, "workers": workers, "resume": resume,
+                    "cache_dir": str(cache_dir) if cache_dir else None},
+        "software": software_versions(),
+        "scenes_written": [],
+        "scenes_rewritten": {},
+    }
     manifest = {
         "format_version": FORMAT_VERSION,
         "recipe": recipe_dict,
         "seed": seed,
         "num_scenes": max(num_scenes, previous.get("num_scenes", 0)),
-        "software": software_versions(),
+        "software": previous.get("software", run["software"]),  # the creating run's; see runs[*].software
+        "runs": previous.get("runs", []) + [run],
         "status": "incomplete",
         "scenes": previous.get("scenes", {}),
+        "scene_stage_seconds": previous.get("scene_stage_seconds", {}),
         "statistics": previous.get("statistics", {}),
     }
-    write_manifest(out, manifest)
+    kept, bad = _kept_scenes(out, manifest, range(num_scenes), progress)
+    for i, problems in sorted(bad.items()):
+        warnings.warn(f"{'; '.join(problems)}; writing {layout.scene_name(i)} again", stacklevel=2)
+    run["scenes_rewritten"] = {layout.scene_name(i): problems for i, problems in sorted(bad.items())}
+    _refresh_statistics(manifest)
+    write_manifest(out, manifest)  # the run is on record before it writes a file
     pool = prepare_dataset(out, recipe, seed, cache_dir, workers)
 
-    done = completed_scenes(out)
-    todo = [i for i in range(num_scenes) if i not in done]
+    todo = [i for i in range(num_scenes) if i not in kept]
     rejections: collections.Counter = collections.Counter()
     stages: collections.Counter = collections.Counter()
     objects = observed = 0
     t_start = time.perf_counter()
-    last_manifest = t_start
+    last_manifest, manifest_cost = t_start, 0.0
+
+    def save() -> None:
+        nonlocal last_manifest, manifest_cost
+        t0 = time.perf_counter()
+        run["scenes_written"].sort()
+        _refresh_statistics(manifest, pool)
+        write_manifest(out, manifest)
+        last_manifest = time.perf_counter()
+        manifest_cost = last_manifest - t0
+
     bar = tqdm(total=len(todo), desc=f"generating {recipe.name}", unit="scene", disable=not progress)
+    mp_pool = None
     try:
         if workers == 1:
             _init_worker(recipe, pool, seed, cache_dir, str(out))
             results = map(_scene_task, todo)
-            mp_pool = None
         else:
             mp_pool = multiprocessing.get_context("spawn").Pool(
                 workers, initializer=_init_worker, initargs=(recipe, pool, seed, cache_dir, str(out), True)
             )
             results = mp_pool.imap_unordered(_scene_task, todo)
         for r in results:
-            manifest["scenes"][layout.scene_name(r["index"])] = {
-                "observation_sha256": r["observation_sha256"],
-                "ground_truth_sha256": r["ground_truth_sha256"],
-            }
+            name = layout.scene_name(r["index"])
+            manifest["scenes"][name] = scene_entry(
+                r["observation_sha256"], r["ground_truth_sha256"], r["objects"], r["observed"], r["rejections"]
+            )
+            manifest["scene_stage_seconds"][name] = {k: round(float(v), 6) for k, v in sorted(r["stage_seconds"].items())}
+            run["scenes_written"].append(r["index"])
             rejections.update(r["rejections"])
             stages.update(r["stage_seconds"])
             objects += r["objects"]
             observed += r["observed"]
             bar.update(1)
-            if time.perf_counter() - last_manifest > 10.0:  # keep the manifest fresh on long runs
-                write_manifest(out, manifest)
-                last_manifest = time.perf_counter()
+            # Keep the manifest fresh: scenes finished since its last update are made again after a crash.
+            if time.perf_counter() - last_manifest > max(_MANIFEST_MIN_INTERVAL_S, _MANIFEST_COST_FACTOR * manifest_cost):
+                save()
         if mp_pool is not None:
             mp_pool.close()
             mp_pool.join()
+        run["finished"] = utc_now()
+    except BaseException as exc:
+        run["error"] = f"{type(exc).__name__}: {exc}"
+        raise
     finally:
         bar.close()
+        if mp_pool is not None:
+            mp_pool.terminate()
         if workers == 1 and _WORKER is not None:
             _WORKER[0].close()
             globals()["_WORKER"] = None
+        save()  # what was finished stays on record, even when a scene failed
     seconds = time.perf_counter() - t_start
-
-    # Scenes finished by an interrupted earlier run have no checksum yet: compute from the files.
-    for i in range(num_scenes):
-        name = layout.scene_name(i)
-        if name not in manifest["scenes"]:
-            manifest["scenes"][name] = {
-                "observation_sha256": file_sha256(layout.observation_path(out, i)),
-                "ground_truth_sha256": file_sha256(layout.ground_truth_path(out, i)),
-            }
-    stats = manifest["statistics"]
-    for key, value in rejections.items():
-        stats.setdefault("rejections", {})[key] = stats.get("rejections", {}).get(key, 0) + value
-    stats["objects"] = stats.get("objects", 0) + objects
-    stats["observed_instance_views"] = stats.get("observed_instance_views", 0) + observed
-    stats["asset_pool"] = {c: [a.asset_id for a in v] for c, v in pool.by_category.items()}
-    stats["skipped_user_meshes"] = [list(s) for s in pool.skipped]
-    manifest["status"] = "complete" if len(manifest["scenes"]) >= manifest["num_scenes"] else "incomplete"
-    write_manifest(out, manifest)
     return GenerationSummary(
         out=str(out),
         scenes_total=len(manifest["scenes"]),
         scenes_made=len(todo),
-        scenes_resumed=len(done & set(range(num_scenes))),
+        scenes_resumed=len(kept),
         seconds=seconds,
         rejections=dict(rejections),
         objects=objects,
         observed_instances=observed,
         stage_seconds=dict(stages),
         bytes_on_disk=_dir_size(out),
+        scenes_rewritten=sorted(bad),
+        totals=dict(manifest["statistics"]),
     )

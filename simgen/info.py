@@ -32,4 +32,13 @@ def dataset_info(root: str | Path) -> str:
         f"  ground truth: {'present' if has_gt else 'absent'}; priors: {', '.join(reader.categories)}",
         f"  software: " + ", ".join(f"{k} {v}" for k, v in sorted(m["software"].items())),
     ]
+    runs = m.get("runs", [])
+    for k, run in enumerate(runs):
+        end = f"finished {run['finished']}" if run.get("finished") else ("failed: " + run["error"] if run.get("error") else "killed or still running")
+        changed = {key: v for key, v in run.get("software", {}).items() if m["software"].get(key) != v}
+        lines.append(
+            f"  run {k}: started {run['started']}, {end}, wrote {len(run.get('scenes_written', []))} scenes"
+            + (f", rewrote {len(run['scenes_rewritten'])} bad ones" if run.get("scenes_rewritten") else "")
+            + (f"; software differs: " + ", ".join(f"{key} {v}" for key, v in sorted(changed.items())) if changed else "")
+        )
     return "\n".join(lines)

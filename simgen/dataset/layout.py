@@ -1,6 +1,6 @@
 """Paths of a dataset directory (see README.md, "Dataset format").
 
-    DIR/manifest.json                   recipe, seed, versions, per-scene checksums, statistics
+    DIR/manifest.json                   recipe, seed, runs and versions, per-scene checksums and statistics
     DIR/observations/scene_NNNNNN.npz   what a trainer may read
     DIR/priors/<category>.npy           category shape priors (Nr, 3) float32, NOCS frame
     DIR/ground_truth/scene_NNNNNN.npz   poses, sizes, visibility: evaluation only
