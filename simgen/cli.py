@@ -1,4 +1,4 @@
-"""Command line: ``simgen generate | preview | info``."""
+"""Command line: ``simgen generate | preview | info | verify | recipe show``."""
 
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ def _generate(args) -> int:
             "--depth-model",
         )
     summary = generate_dataset(
-        recipe, args.out, args.num_scenes, args.seed, workers=args.workers, resume=args.resume, cache_dir=args.cache_dir
+        recipe, args.out, args.num_scenes, args.seed, workers=args.workers, resume=args.resume, cache_dir=args.cache_dir,
+        command=["simgen", *args.argv],
     )
     print(summary.text())
     if args.previews:
@@ -55,6 +56,26 @@ def _info(args) -> int:
     return 0
 
 
+def _verify(args) -> int:
+    from simgen.dataset.verify import verify_dataset
+
+    report = verify_dataset(args.dir, progress=sys.stderr.isatty())
+    print(report.text())
+    return 0 if report.ok else 1
+
+
+def _recipe_show(args) -> int:
+    import yaml
+
+    from simgen.config import as_plain_dict
+    from simgen.recipe import load_recipe
+
+    recipe = load_recipe(args.file)
+    print(f"# {args.file} with every default filled in (simgen recipe show)")
+    print(yaml.safe_dump(as_plain_dict(recipe), sort_keys=False, default_flow_style=None, allow_unicode=True), end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="simgen", description="Cluttered tabletop depth scenes -> unlabeled partial clouds.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -65,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", required=True, help="output folder (new or empty, or an interrupted run with --resume)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=1, help="worker processes")
-    g.add_argument("--resume", action="store_true", help="complete an interrupted run in --out")
+    g.add_argument("--resume", action="store_true", help="complete an interrupted run in --out (kept scenes are checked; bad ones are written again)")
     g.add_argument("--depth-model", choices=["clean", "kinect"], help="override the recipe's sensor.depth_model")
     g.add_argument("--cache-dir", help="collision-shape cache (default $SIMGEN_CACHE or ~/.cache/simgen)")
     g.add_argument("--previews", type=int, default=0, metavar="N", help="also draw previews of the first N scenes")
@@ -82,11 +103,23 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="summarise a dataset")
     i.add_argument("dir")
     i.set_defaults(func=_info)
+
+    v = sub.add_parser("verify", help="check a dataset's files against its manifest; exit 1 naming each bad file")
+    v.add_argument("dir")
+    v.set_defaults(func=_verify)
+
+    r = sub.add_parser("recipe", help="work with scene recipes")
+    rsub = r.add_subparsers(dest="recipe_command", required=True)
+    show = rsub.add_parser("show", help="print a recipe as YAML with every default filled in")
+    show.add_argument("file", help="recipe YAML, e.g. scenes/tabletop.yaml")
+    show.set_defaults(func=_recipe_show)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         return args.func(args)
     except (ConfigError, FileNotFoundError, ValueError, RuntimeError, KeyError) as exc:

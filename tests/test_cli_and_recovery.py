@@ -1,4 +1,4 @@
-"""Command line, bad inputs, and crash recovery (SIGKILL then --resume)."""
+"""Command line, bad inputs, crash recovery (SIGKILL then --resume) and ``simgen recipe show``."""
 
 import os
 import signal
@@ -16,6 +16,7 @@ from simgen.cli import main
 from simgen.config import as_plain_dict
 from simgen.dataset import layout
 from simgen.dataset.manifest import file_sha256, read_manifest
+from simgen.dataset.npz import read_npz
 from simgen.generate import DatasetError, generate_dataset
 
 
@@ -74,6 +75,23 @@ def test_bad_user_mesh_is_named(tmp_path, cache_dir):
     assert len(stats["skipped_user_meshes"]) == 1 and stats["asset_pool"]["can"] == ["can-good"]
 
 
+def _ground_truth_totals(out, indices):
+    """Objects and observed instance views of the given scenes, counted from their files."""
+    objects = observed = 0
+    for i in indices:
+        objects += len(read_npz(layout.ground_truth_path(out, i))["instance_ids"])
+        obs = read_npz(layout.observation_path(out, i))
+        observed += sum(len(obs[f"view_{v}/instance_ids"]) for v in range(int(obs["num_views"])))
+    return objects, observed
+
+
+def _recorded_scenes(out) -> int:
+    try:
+        return len(read_manifest(out)["scenes"])
+    except (FileNotFoundError, ValueError):  # not written yet
+        return 0
+
+
 def test_killed_generation_resumes_to_the_same_dataset(clean_dataset, tmp_path, cache_dir):
     recipe_path = _recipe_file(tmp_path, tiny("tabletop"))
     out = tmp_path / "killed"
@@ -83,7 +101,7 @@ def test_killed_generation_resumes_to_the_same_dataset(clean_dataset, tmp_path, 
     proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
-        if len(list((out / layout.OBSERVATIONS).glob("scene_*.npz"))) >= 2:
+        if _recorded_scenes(out) >= 2:
             break
         time.sleep(0.05)
     assert proc.poll() is None, "generation finished before it could be killed; make the run longer"
@@ -91,7 +109,13 @@ def test_killed_generation_resumes_to_the_same_dataset(clean_dataset, tmp_path, 
     proc.wait()
     done_before = len(list((out / layout.OBSERVATIONS).glob("scene_*.npz")))
     assert 2 <= done_before < 12
-    assert read_manifest(out)["status"] == "incomplete"
+    killed = read_manifest(out)
+    assert killed["status"] == "incomplete"
+    (run0,) = killed["runs"]
+    assert run0["finished"] is None and len(run0["scenes_written"]) >= 2
+    # what a killed run leaves on record is true of the scenes it records
+    recorded = [layout.scene_index(n) for n in killed["scenes"]]
+    assert (killed["statistics"]["objects"], killed["statistics"]["observed_instance_views"]) == _ground_truth_totals(out, recorded)
 
     assert main(cmd[3:] + ["--resume"]) == 0
     m = read_manifest(out)
@@ -100,9 +124,21 @@ def test_killed_generation_resumes_to_the_same_dataset(clean_dataset, tmp_path, 
     assert sorted(p.name for p in (out / layout.OBSERVATIONS).iterdir()) == [f"scene_{i:06d}.npz" for i in range(12)]
     for i in range(12):
         assert m["scenes"][layout.scene_name(i)]["observation_sha256"] == file_sha256(layout.observation_path(out, i))
-    # same seed, same recipe: identical to the uninterrupted run
+    # same seed, same recipe: identical to the uninterrupted run (checksums and per-scene statistics)
     reference = read_manifest(clean_dataset)["scenes"]
     assert {k: m["scenes"][k] for k in reference} == reference
+    # the totals are those of all twelve scenes, whichever run made them
+    stats = m["statistics"]
+    assert (stats["objects"], stats["observed_instance_views"]) == _ground_truth_totals(out, range(12))
+    assert stats["scenes"] == 12 and set(m["scene_stage_seconds"]) == set(m["scenes"])
+    # both runs are on record, each with its software; the first run's versions are not overwritten
+    run0, run1 = m["runs"]
+    assert run0["finished"] is None and run1["finished"] is not None and "--resume" in run1["command"]
+    for run in (run0, run1):
+        assert run["software"]["manifold3d"] != "not installed" and "pybullet" in run["software"]
+    assert m["software"] == run0["software"]
+    assert set(run0["scenes_written"]) | set(run1["scenes_written"]) == set(range(12))
+    assert not set(recorded) & set(run1["scenes_written"]), "scenes on record are kept, not made again"
 
 
 def test_preview_and_info(clean_dataset, tmp_path, capsys):
@@ -113,3 +149,24 @@ def test_preview_and_info(clean_dataset, tmp_path, capsys):
     assert main(["info", str(clean_dataset)]) == 0
     out = capsys.readouterr().out
     assert "6 / 6 scenes (complete)" in out and "tabletop" in out
+
+
+@pytest.mark.parametrize("recipe_file", ["scenes/packed.yaml", "minimal"])
+def test_recipe_show_prints_every_default_as_yaml_that_loads_back(recipe_file, tmp_path, capsys):
+    from conftest import REPO
+    from simgen.recipe import Recipe, load_recipe, recipe_from_mapping
+
+    if recipe_file == "minimal":
+        path = tmp_path / "minimal.yaml"
+        path.write_text("name: minimal\nobjects:\n  count: [1, 2]\n")
+    else:
+        path = REPO / recipe_file
+    assert main(["recipe", "show", str(path)]) == 0
+    shown = yaml.safe_load(capsys.readouterr().out)
+    assert recipe_from_mapping(shown, "shown") == load_recipe(path)
+
+    def keys(d, prefix=""):
+        return {prefix + k for k in d} | {x for k, v in d.items() if isinstance(v, dict) for x in keys(v, f"{prefix}{k}.")}
+
+    every_key = keys(as_plain_dict(Recipe()))
+    assert keys({k: v for k, v in shown.items()}) >= every_key, f"missing {every_key - keys(shown)}"

@@ -1,11 +1,13 @@
 """Reader of what a trainer may see: observations, camera calibration and category priors.
 
-It never opens ``ground_truth/`` and works with that tree deleted.
+It never opens ``ground_truth/`` and works with that tree deleted. Opening an incomplete dataset
+(generation unfinished, scenes or priors missing) warns with ``IncompleteDatasetWarning``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,10 @@ import numpy as np
 from simgen.dataset import layout
 from simgen.dataset.manifest import read_manifest
 from simgen.dataset.npz import read_npz
+
+
+class IncompleteDatasetWarning(UserWarning):
+    """An opened dataset lacks scenes or priors, or its generation did not finish."""
 
 
 @dataclasses.dataclass
@@ -57,6 +63,30 @@ class ObservationReader:
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
         self._indices = sorted(layout.scene_index(p.name) for p in (self.root / layout.OBSERVATIONS).glob("scene_*.npz"))
+        missing = self.missing()
+        if missing:
+            warnings.warn(
+                IncompleteDatasetWarning(f"{self.root}: incomplete dataset: {'; '.join(missing)} "
+                                         f"(simgen verify {self.root} checks it in full)"),
+                stacklevel=2,
+            )
+
+    def missing(self) -> list[str]:
+        """What this dataset lacks, from the manifest and observations/priors alone (no ground truth):
+        an unfinished status, observation files of scenes asked for, priors of its categories."""
+        missing = []
+        status = self.manifest.get("status")
+        if status != "complete":
+            missing.append(f"status {status!r} in {layout.MANIFEST} (generation did not finish)")
+        num_scenes = int(self.manifest.get("num_scenes", 0))
+        absent = sorted(set(range(num_scenes)) - set(self._indices))
+        if absent:
+            names = ", ".join(layout.scene_name(i) for i in absent[:5]) + (", ..." if len(absent) > 5 else "")
+            missing.append(f"{len(absent)} of {num_scenes} observation files missing ({names})")
+        no_prior = [c for c in self.categories if not layout.prior_path(self.root, c).is_file()]
+        if no_prior:
+            missing.append(f"no prior in {layout.PRIORS}/ for {', '.join(no_prior)}")
+        return missing
 
     def __len__(self) -> int:
         return len(self._indices)

@@ -63,7 +63,8 @@ class VerifyReport:
         else:
             bad_files = len({p.path for p in self.problems})
             lines.append(
-                f"{self.root}: {len(self.problems)} problems in {bad_files} files "
+                f"{self.root}: {len(self.problems)} problem{'s' * (len(self.problems) != 1)} in "
+                f"{bad_files} file{'s' * (bad_files != 1)} "
                 f"({self.scenes_checked} scenes and {self.priors_checked} priors checked)"
             )
         return "\n".join(lines)
