@@ -20,7 +20,6 @@ def _evaluate(args) -> int:
 
 
 def _model(args) -> int:
-    import numpy as np
     import torch
     import yaml
 
@@ -51,15 +50,17 @@ def _model(args) -> int:
     if args.data:
         from simgen.dataset.observation_reader import ObservationReader
         from selfsrpe.estimators.network import view_batch
+        from selfsrpe.randomness import item_generators
 
         reader = ObservationReader(args.data)
         index = reader.indices[0] if args.scene is None else args.scene
         view = reader.scene(index).views[0]
         cfg = model.config
-        batch, categories = view_batch(view, reader.priors(), cfg.observed_points, cfg.prior_points,
-                                       np.random.default_rng(args.seed), f"scene {index}")
+        rng, generator = item_generators(args.seed, index, 0)
+        batch, categories = view_batch(view, reader.priors(), cfg.observed_points, cfg.prior_points, rng,
+                                       f"scene {index}")
         with torch.no_grad():
-            encoded, centroid, extent = model.encode(batch)
+            encoded, centroid, extent = model.encode(batch, generator)
             hyp = model.hypotheses(encoded, centroid, extent)
         for i, category in enumerate(categories):
             path = draw_pyramid(batch, encoded, i, Path(args.out) / f"pyramid_scene_{index:06d}_instance_{i}.png", hyp,

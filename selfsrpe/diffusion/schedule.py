@@ -12,6 +12,8 @@ import dataclasses
 
 import torch
 
+from selfsrpe.randomness import require_generator
+
 
 @dataclasses.dataclass(frozen=True)
 class ScheduleConfig:
@@ -50,10 +52,11 @@ class VarianceSchedule(torch.nn.Module):
     def num_steps(self) -> int:
         return self.config.num_steps
 
-    def sample_timesteps(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(batch,) int64 timesteps uniform in 1..T."""
-        where = generator.device if generator is not None else self.betas.device
-        return torch.randint(1, self.num_steps + 1, (batch,), generator=generator, device=where).to(self.betas.device)
+    def sample_timesteps(self, batch: int, generator: torch.Generator) -> torch.Tensor:
+        """(batch,) int64 timesteps uniform in 1..T, drawn from ``generator`` (required; any device)."""
+        generator = require_generator(generator, "VarianceSchedule.sample_timesteps")
+        return torch.randint(1, self.num_steps + 1, (batch,), generator=generator,
+                             device=generator.device).to(self.betas.device)
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """x_t = sqrt(alpha_bar_t) x_0 + sqrt(1 - alpha_bar_t) eps, for (B, N, 3) x0 and (B,) t."""

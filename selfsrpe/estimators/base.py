@@ -8,6 +8,11 @@ and a canonical shape.
 Pose convention (DESIGN.md): ``p_cam = scale * rotation @ p_nocs + translation``; ``scale`` is
 the bounding-box diagonal in metres, ``size`` the NOCS-frame box extents (norm 1), so the
 metric box is ``scale * size``.
+
+Randomness: an estimate depends on the scene's observations, the priors and the estimator's
+``seed`` only — never on which scenes were estimated before it. A randomised estimator draws
+from generators derived per item with ``SeedSequence([seed, scene_index, view_index(,
+instance_id)])`` (``selfsrpe.randomness``) and carries no generator from one scene to the next.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from selfsrpe.randomness import item_rng
 from simgen.dataset.observation_reader import SceneObservation, ViewObservation
 
 
@@ -73,9 +79,14 @@ class Estimator(Protocol):
 
 
 class PerViewEstimator:
-    """Base for estimators that treat each view (and each instance) independently."""
+    """Base for estimators that treat each view (and each instance) independently.
+
+    ``estimate_view`` hands every instance its own numpy Generator, from
+    ``item_rng(seed, scene_index, view_index, instance_id)``; deterministic estimators ignore it.
+    """
 
     name = "per-view"
+    seed = 0
 
     def estimate(self, scene: SceneObservation, priors: dict[str, np.ndarray]) -> list[list[InstanceEstimate]]:
         return [self.estimate_view(view, priors, scene.index, v) for v, view in enumerate(scene.views)]
@@ -84,10 +95,15 @@ class PerViewEstimator:
                       view_index: int) -> list[InstanceEstimate]:
         return [
             self.estimate_instance(view.points[k], view.normals[k], str(view.categories[k]), int(view.instance_ids[k]),
-                                   priors)
+                                   priors, rng=self.instance_rng(scene_index, view_index, int(view.instance_ids[k])))
             for k in range(len(view.instance_ids))
         ]
 
+    def instance_rng(self, scene_index: int, view_index: int, instance_id: int) -> np.random.Generator:
+        """The Generator of one instance of one view: ``SeedSequence([seed, scene, view, instance])``."""
+        return item_rng(self.seed, scene_index, view_index, instance_id)
+
     def estimate_instance(self, points: np.ndarray, normals: np.ndarray, category: str, instance_id: int,
-                          priors: dict[str, np.ndarray]) -> InstanceEstimate:
+                          priors: dict[str, np.ndarray], *, rng: np.random.Generator) -> InstanceEstimate:
+        """One instance: (N0, 3) camera-frame points and normals; ``rng`` is its own Generator."""
         raise NotImplementedError

@@ -12,11 +12,12 @@ class CentroidEstimator(PerViewEstimator):
 
     rotation = identity (NOCS axes = camera axes), translation = centroid of the partial cloud,
     scale = diagonal of the cloud's axis-aligned bounding box, size and shape = the prior's.
+    Deterministic: ``rng`` is accepted for the contract and unused.
     """
 
     name = "centroid"
 
-    def estimate_instance(self, points, normals, category, instance_id, priors) -> InstanceEstimate:
+    def estimate_instance(self, points, normals, category, instance_id, priors, *, rng=None) -> InstanceEstimate:
         prior = priors[category]
         extent = points.max(axis=0) - points.min(axis=0)
         return InstanceEstimate(

@@ -43,8 +43,11 @@ for pairs beyond that spacing (silhouettes, which carry the size).
 
 Scale is clamped to ``scale_bounds`` times the cloud's extent (looser when the cloud touches
 the image border, where the object may continue out of view), so it can neither collapse nor
-explode. Confidence: ``score = exp(-cost / (confidence_scale * s))``. Everything is
-deterministic for a fixed ``seed``, which only picks the farthest-point subsampling start.
+explode. Confidence: ``score = exp(-cost / (confidence_scale * s))``. The one random choice, the
+start of the cloud's farthest-point subsampling, comes from the instance's own Generator
+(``SeedSequence([seed, scene_index, view_index, instance_id])``, ``selfsrpe.randomness``), so an
+estimate does not depend on the other instances or scenes estimated before it. Prior preparation
+(normals, self-symmetries, subsets) is a fixed function of the prior, cached by content.
 """
 
 from __future__ import annotations
@@ -99,7 +102,7 @@ class IcpConfig:
         confidence_scale: cost (as a fraction of the scale) at which the score is 1/e.
         symmetric_categories: categories whose hypotheses that differ only by a turn about the
             NOCS y axis are duplicates (when choosing distinct hypotheses).
-        seed: seeds the farthest-point subsampling start.
+        seed: the base of every instance's seed sequence (with scene, view and instance id).
         workers: threads for the nearest-neighbour queries.
     """
 
@@ -553,25 +556,32 @@ class IcpEstimator(PerViewEstimator):
 
     # -- the estimator contract ----------------------------------------------------------------
 
+    @property
+    def seed(self) -> int:
+        return self.config.seed
+
     def estimate_view(self, view, priors, scene_index, view_index):
         """Per instance, with the view's depth image to tell occluded prior points from missing ones."""
         context = DepthContext(np.asarray(view.depth, dtype=np.float64), np.asarray(view.intrinsics, np.float64))
         return [
             self.estimate_instance(view.points[k], view.normals[k], str(view.categories[k]),
-                                   int(view.instance_ids[k]), priors, depth_context=context)
+                                   int(view.instance_ids[k]), priors, depth_context=context,
+                                   rng=self.instance_rng(scene_index, view_index, int(view.instance_ids[k])))
             for k in range(len(view.instance_ids))
         ]
 
     def estimate_instance(self, points, normals, category, instance_id, priors,
-                          depth_context: DepthContext | None = None) -> InstanceEstimate:
+                          depth_context: DepthContext | None = None, *, rng: np.random.Generator) -> InstanceEstimate:
         """Register ``priors[category]`` to one (N0, 3) camera-frame partial cloud.
 
-        ``normals`` (N0, 3) may be None (then estimated); ``depth_context`` is optional.
+        ``normals`` (N0, 3) may be None (then estimated); ``depth_context`` is optional; ``rng``
+        (required) is this instance's Generator (``estimate_view`` derives it from the seed, the
+        scene, the view and the instance id).
         """
         if category not in priors:
             raise KeyError(f"no shape prior for category {category!r}; have {sorted(priors)}")
         model = self._model(category, priors[category])
-        result = self.register(points, model, depth_context, normals=normals,
+        result = self.register(points, model, rng, depth_context, normals=normals,
                                symmetric=category in self.config.symmetric_categories)
         score = float(np.exp(-result.cost / (self.config.confidence_scale * result.scale)))
         return InstanceEstimate(
@@ -765,10 +775,12 @@ class IcpEstimator(PerViewEstimator):
                 break
         return R, s, t
 
-    def register(self, points: np.ndarray, model: _PriorModel, ctx: DepthContext | None = None,
-                 normals: np.ndarray | None = None, symmetric: bool = False) -> IcpResult:
+    def register(self, points: np.ndarray, model: _PriorModel, rng: np.random.Generator,
+                 ctx: DepthContext | None = None, normals: np.ndarray | None = None,
+                 symmetric: bool = False) -> IcpResult:
         """Best similarity (R, t, s) of a prepared prior to a (N0, 3) camera-frame cloud.
 
+        ``rng`` picks the start of the farthest-point subsampling (the only random choice).
         ``normals`` (N0, 3): the cloud's unit normals (missing or invalid ones are estimated).
         ``symmetric``: hypotheses differing by a turn about the NOCS y axis are duplicates.
         """
@@ -782,7 +794,8 @@ class IcpEstimator(PerViewEstimator):
         N = _cloud_normals(P, None if N is None else N[ok][first])
         if cfg.denoise_neighbours:
             P = _denoise_along_rays(P, N, cfg.denoise_neighbours)
-        rng = np.random.default_rng(cfg.seed)
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"register: rng must be a numpy Generator, got {type(rng).__name__}")
         extent = _robust_extent(P)
         upper = cfg.scale_bounds[1]
         if ctx is not None and self._touches_border(P, ctx):

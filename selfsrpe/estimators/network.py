@@ -2,8 +2,10 @@
 
 Reads only what a trainer may read (the view's partial clouds, normals and categories, and the
 category priors). Each view's K instances are stacked into one padded ``InstanceBatch``
-(clouds larger than ``observed_points`` are subsampled with the estimator's seeded generator),
-reconstructed and posed by ``SelfSRPE.estimate``.
+(clouds larger than ``observed_points`` are subsampled), reconstructed and posed by
+``SelfSRPE.estimate``. Both the subsampling (numpy) and the diffusion noise (torch) come from
+generators derived for that view alone, ``SeedSequence([seed, scene_index, view_index])``: a
+view's estimate does not depend on the scenes estimated before it.
 
 ``score``: exp(-rms / (0.05 s)), where rms is the root-mean-square nearest-neighbour gap (both
 directions) between the posed shape and the observed cloud and s the estimated scale; 1 is a
@@ -22,6 +24,7 @@ from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.model.checkpoint import load_checkpoint
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
 from selfsrpe.model.network import InstanceBatch, SelfSRPE
+from selfsrpe.randomness import item_generators, item_seed_sequence
 
 CHECKPOINT_NAME = "model.pt"
 
@@ -40,10 +43,11 @@ class NetworkEstimator(PerViewEstimator):
     """Estimates from a ``SelfSRPE`` network (``sampler``: "fast" few-step DDIM, or "full" DDPM)."""
 
     def __init__(self, model: SelfSRPE, sampler: str = "fast", seed: int = 0, name: str = "self-srpe"):
+        if sampler not in ("fast", "full"):
+            raise ValueError(f"unknown sampler {sampler!r}; accepted: fast, full")
         self.model = model.eval()
-        self.sampler, self.name = sampler, name
-        self.rng = np.random.default_rng(seed)
-        self.generator = torch.Generator().manual_seed(seed)
+        self.sampler, self.name, self.seed = sampler, name, int(seed)
+        item_seed_sequence(self.seed)  # a bad seed fails here, not at the first view
 
     @staticmethod
     def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0) -> "NetworkEstimator":
@@ -51,14 +55,19 @@ class NetworkEstimator(PerViewEstimator):
         model, _ = load_checkpoint(checkpoint)
         return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{checkpoint.parent.name or checkpoint.stem}")
 
+    def view_generators(self, scene_index: int, view_index: int) -> tuple[np.random.Generator, torch.Generator]:
+        """The view's numpy Generator (subsampling) and CPU torch Generator (sampling, diffusion)."""
+        return item_generators(self.seed, scene_index, view_index)
+
     def estimate_view(self, view: ViewObservation, priors: dict[str, np.ndarray], scene_index: int,
                       view_index: int) -> list[InstanceEstimate]:
         if len(view.instance_ids) == 0:
             return []
+        rng, generator = self.view_generators(scene_index, view_index)
         batch, categories = view_batch(view, priors, self.model.config.observed_points,
-                                       self.model.config.prior_points, self.rng, f"scene {scene_index} view {view_index}")
+                                       self.model.config.prior_points, rng, f"scene {scene_index} view {view_index}")
         k = len(categories)
-        result = self.model.estimate(batch, self.sampler, self.generator)
+        result = self.model.estimate(batch, self.sampler, generator=generator)
         posed = pose_shapes(result.shape, result.rotation[:, None], result.translation[:, None], result.scale[:, None])
         gap = chamfer_squared(posed, batch.points, batch.mask)[:, 0]
         count = result.shape.shape[1] + batch.mask.sum(1)

@@ -45,11 +45,14 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ConfigError(f"{path}: not a Self-SRPE checkpoint (format {found!r}, expected {FORMAT!r})")
-    model = SelfSRPE(load_dataclass(ModelConfig, payload["config"], f"{path}: config"))
-    if payload["phase"] == "refine":
-        model.start_refinement()
-    elif payload["phase"] != "pretrain":
+    if payload["phase"] not in ("pretrain", "refine"):
         raise ConfigError(f"{path}: unknown phase {payload['phase']!r}; accepted: pretrain, refine")
+    # The modules' initial weights are overwritten below: draw them on a forked CPU generator, so
+    # that loading a checkpoint leaves torch's global random state as it was.
+    with torch.random.fork_rng(devices=[]):
+        model = SelfSRPE(load_dataclass(ModelConfig, payload["config"], f"{path}: config"))
+        if payload["phase"] == "refine":
+            model.start_refinement()
     state = payload["state_dict"]
     reference = next((v for v in state.values() if v.is_floating_point()), None)
     if reference is not None:  # rebuild on the saved weights' dtype and the requested device

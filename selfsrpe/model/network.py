@@ -36,6 +36,7 @@ from selfsrpe.model.point_ops import farthest_point_sample, gather_points
 from selfsrpe.model.pose_heads import PoseHypothesisHead, ScaleHypothesisHead
 from selfsrpe.model.sampling import kept_mask
 from selfsrpe.model.transformer import EncoderOutput, PriorAwarePyramidTransformer
+from selfsrpe.randomness import require_generator
 
 
 @dataclasses.dataclass
@@ -151,7 +152,11 @@ class SelfSRPE(nn.Module):
 
     def encode(self, batch: InstanceBatch, generator: torch.Generator | None = None
                ) -> tuple[EncoderOutput, torch.Tensor, torch.Tensor]:
-        """The pyramid's output for the batch, plus the clouds' centroids (K, 3) and RMS radii (K,)."""
+        """The pyramid's output for the batch, plus the clouds' centroids (K, 3) and RMS radii (K,).
+
+        ``generator`` feeds the ``random`` sampling ablation, which raises without one; the other
+        sampling modes draw nothing.
+        """
         xyz, centroid, extent = normalise_clouds(batch.points, batch.mask)
         return self.encoder(xyz, batch.normals, batch.mask, batch.priors, generator, batch.colours), centroid, extent
 
@@ -185,12 +190,16 @@ class SelfSRPE(nn.Module):
         return self.refined(x_t, priors, t, latent)
 
     @torch.no_grad()
-    def reconstruct(self, priors: torch.Tensor, latent: torch.Tensor | None = None, sampler: str = "fast",
-                    generator: torch.Generator | None = None) -> torch.Tensor:
+    def reconstruct(self, priors: torch.Tensor, latent: torch.Tensor | None = None, sampler: str = "fast", *,
+                    generator: torch.Generator) -> torch.Tensor:
         """(K, M, 3) canonical shapes (NOCS frame) by reverse diffusion with the priors held fixed.
 
         ``sampler``: "full" (the T-step DDPM of Alg. 2) or "fast" (DDIM, ``config.fast_steps``).
+        ``generator`` (required) draws x_T and, for "full", every step's noise.
         """
+        if sampler not in ("full", "fast"):
+            raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
+        require_generator(generator, "SelfSRPE.reconstruct")
         x_T = initial_points(self.schedule, priors, self.config.shape_points, "prior", generator)
         eps_fn = lambda x, t: self.epsilon(x, t, priors, latent)  # noqa: E731
         if sampler == "full":
@@ -200,13 +209,17 @@ class SelfSRPE(nn.Module):
         raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
 
     @torch.no_grad()
-    def estimate(self, batch: InstanceBatch, sampler: str = "fast", generator: torch.Generator | None = None
-                 ) -> Estimate:
-        """Alg. 2: reconstruct the canonical shapes, then pick each instance's best (pose, scale) pair."""
+    def estimate(self, batch: InstanceBatch, sampler: str = "fast", *, generator: torch.Generator) -> Estimate:
+        """Alg. 2: reconstruct the canonical shapes, then pick each instance's best (pose, scale) pair.
+
+        ``generator`` (required) is the only source of randomness: the same batch and generator
+        state give the same estimate.
+        """
+        require_generator(generator, "SelfSRPE.estimate")
         encoded, centroid, extent = self.encode(batch, generator)
         hyp = self.hypotheses(encoded, centroid, extent)
         latent = self.latent_code(encoded) if self.refined is not None else None
-        shapes = self.reconstruct(batch.priors, latent, sampler, generator)
+        shapes = self.reconstruct(batch.priors, latent, sampler, generator=generator)
         scored_shapes, observed, observed_mask = shapes, batch.points, batch.mask
         if self.config.selection_points:
             n = self.config.selection_points

@@ -9,7 +9,7 @@ The sqrt(d) temperature is ours (the paper's score has none); it keeps the softm
 saturating at d = 32 or more without changing each query's ranking.
 
 Alternatives for the ablation: ``fps`` (farthest-point, deterministic), ``random`` (uniform
-without replacement, from a torch.Generator), ``uniform`` (evenly spaced in stored order).
+without replacement, from the torch.Generator passed in), ``uniform`` (evenly spaced in stored order).
 All modes prefer valid points; an instance with fewer valid points than requested gets padding
 (or repeats, for fps and uniform); ``kept_mask`` says which samples are real, counting a
 repeated point once.
@@ -22,6 +22,7 @@ import math
 import torch
 
 from selfsrpe.model.point_ops import farthest_point_sample, gather_points
+from selfsrpe.randomness import require_generator
 
 _INF = float("inf")
 
@@ -49,17 +50,22 @@ def uniform_sample(mask: torch.Tensor, count: int) -> torch.Tensor:
     return torch.gather(order, 1, (slots * valid) // count)
 
 
-def random_sample(mask: torch.Tensor, count: int, generator: torch.Generator | None) -> torch.Tensor:
-    """(B, count) random valid points without replacement (padding last)."""
-    where = generator.device if generator is not None else mask.device
-    keys = torch.rand(mask.shape, generator=generator, device=where).to(mask.device).masked_fill(~mask, -1.0)
+def random_sample(mask: torch.Tensor, count: int, generator: torch.Generator) -> torch.Tensor:
+    """(B, count) random valid points without replacement (padding last), drawn from ``generator``
+    (required: the ``random`` ablation never falls back to torch's global generator)."""
+    generator = require_generator(generator, 'sampling mode "random"')
+    keys = torch.rand(mask.shape, generator=generator, device=generator.device).to(mask.device).masked_fill(~mask, -1.0)
     return torch.topk(keys, count, dim=1).indices
 
 
 def sample_points(mode: str, xyz: torch.Tensor, features: torch.Tensor, mask: torch.Tensor,
                   prior_features: torch.Tensor, count: int, generator: torch.Generator | None = None
                   ) -> torch.Tensor:
-    """(B, count) indices of the points a stage keeps, by ``mode`` (see the module docstring)."""
+    """(B, count) indices of the points a stage keeps, by ``mode`` (see the module docstring).
+
+    ``generator`` is needed by ``random`` only (an error there when it is None); the others are
+    deterministic.
+    """
     if mode == "shape_guided":
         return shape_guided_sample(features, mask, prior_features, count)
     if mode == "fps":

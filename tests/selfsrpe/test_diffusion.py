@@ -57,10 +57,11 @@ def test_fast_sampler_recovers_the_target_in_few_steps(schedule):
 
 
 def test_one_step_keeps_the_prior_untouched(schedule):
-    prior = torch.rand(1, 64, 3)
+    g = torch.Generator().manual_seed(3)
+    prior = torch.rand(1, 64, 3, generator=g)
     before = prior.clone()
-    x_T = initial_points(schedule, prior, 32, "prior")
-    x = ddpm_step(schedule, lambda x, t: torch.zeros_like(x), x_T, schedule.num_steps)
+    x_T = initial_points(schedule, prior, 32, "prior", g)
+    x = ddpm_step(schedule, lambda x, t: torch.zeros_like(x), x_T, schedule.num_steps, g)
     assert x.shape == (1, 32, 3) and torch.equal(prior, before)
 
 
@@ -68,6 +69,27 @@ def test_bad_arguments_are_named(schedule):
     with pytest.raises(ValueError, match="fast_steps"):
         ddim_timesteps(100, 0)
     with pytest.raises(ValueError, match="start"):
-        initial_points(schedule, torch.zeros(1, 4, 3), 4, "zeros")
+        initial_points(schedule, torch.zeros(1, 4, 3), 4, "zeros", torch.Generator())
     with pytest.raises(ValueError, match="beta"):
         VarianceSchedule(ScheduleConfig(beta_start=0.1, beta_end=0.01))
+
+
+def test_no_sampler_falls_back_to_the_global_generator(schedule):
+    """Every draw needs an explicit torch.Generator: None is an error naming the caller, and the
+    global generator's state is left alone."""
+    prior = torch.rand(2, 16, 3, generator=torch.Generator().manual_seed(0))
+    x = initial_points(schedule, prior, 8, "prior", torch.Generator().manual_seed(1))
+    eps = lambda x, t: torch.zeros_like(x)  # noqa: E731
+    state = torch.random.get_rng_state()
+    for call, name in ((lambda: initial_points(schedule, prior, 8, "prior", None), "initial_points"),
+                       (lambda: ddpm_step(schedule, eps, x, 5, None), "ddpm_step"),
+                       (lambda: sample_ddpm(schedule, eps, x, None), "sample_ddpm"),
+                       (lambda: sample_ddim(schedule, eps, x, 5, eta=0.5), "sample_ddim"),
+                       (lambda: schedule.sample_timesteps(4, None), "sample_timesteps")):
+        with pytest.raises(ValueError, match=name):
+            call()
+    with pytest.raises(TypeError):
+        initial_points(schedule, prior, 8, "prior")  # the argument is required
+    assert torch.equal(torch.random.get_rng_state(), state)
+    # Deterministic DDIM (eta = 0) draws nothing and needs no generator.
+    assert torch.equal(sample_ddim(schedule, eps, x, 5), sample_ddim(schedule, eps, x, 5))

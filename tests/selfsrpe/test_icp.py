@@ -36,6 +36,10 @@ def prior(category: str) -> np.ndarray:
     return category_prior(category, 2048)
 
 
+def fresh_rng(seed: int) -> np.random.Generator:
+    return np.random.default_rng(seed)
+
+
 @pytest.fixture(scope="module")
 def estimator():
     return IcpEstimator(seed=0)
@@ -106,7 +110,7 @@ def test_recovers_a_known_similarity_of_a_prior_shaped_partial_view(estimator, c
     points, normals, _, _, handle_pixels = render(category, R, t, scale)
     if category == "mug":
         assert handle_pixels > 100  # the handle is in view, so the full rotation is defined
-    est = estimator.estimate_instance(points, normals, category, 1, {category: prior(category)})
+    est = estimator.estimate_instance(points, normals, category, 1, {category: prior(category)}, rng=fresh_rng(0))
     rot, trans_cm, scale_err = errors(est, R, t, scale, category in SYMMETRIC)
     assert rot < 10.0, f"{category}: rotation error {rot:.1f} deg"
     assert trans_cm < 1.0, f"{category}: translation error {trans_cm:.2f} cm"
@@ -121,7 +125,7 @@ def test_recovers_a_generic_orientation_without_normals(estimator):
     R = Rotation.from_rotvec([0.9, -1.7, 0.6]).as_matrix()
     t = np.array([-0.04, 0.03, 0.75])
     points, _, _, _, _ = render("camera", R, t, 0.18, seed=3)
-    est = estimator.estimate_instance(points, None, "camera", 4, {"camera": prior("camera")})
+    est = estimator.estimate_instance(points, None, "camera", 4, {"camera": prior("camera")}, rng=fresh_rng(0))
     rot, trans_cm, scale_err = errors(est, R, t, 0.18, False)
     assert rot < 10.0 and trans_cm < 1.0 and scale_err < 0.10, (rot, trans_cm, scale_err)
 
@@ -151,8 +155,8 @@ def test_deterministic_for_a_seed_and_robust_to_outliers():
     points = points.copy()
     points[outliers] += np.array([0.0, 0.0, 0.05]) + rng.normal(scale=0.02, size=(40, 3))
     priors = {"mug": prior("mug")}
-    a = IcpEstimator(seed=1).estimate_instance(points, normals, "mug", 1, priors)
-    b = IcpEstimator(seed=1).estimate_instance(points, normals, "mug", 1, priors)
+    a = IcpEstimator(seed=1).estimate_instance(points, normals, "mug", 1, priors, rng=fresh_rng(1))
+    b = IcpEstimator(seed=1).estimate_instance(points, normals, "mug", 1, priors, rng=fresh_rng(1))
     assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
     assert a.scale == b.scale and a.score == b.score
     rot, trans_cm, scale_err = errors(a, R, t, 0.15, True)  # handle mostly hidden at this yaw
@@ -164,7 +168,7 @@ def test_config_knobs_and_errors():
     assert fast.config.num_start_rotations == 12 and len(fast._starts) == 12
     R, t = table_pose(45.0, 0.0, 0.0)
     points, normals, _, _, _ = render("bottle", R, t, 0.25)
-    est = fast.estimate_instance(points, normals, "bottle", 1, {"bottle": prior("bottle")})
+    est = fast.estimate_instance(points, normals, "bottle", 1, {"bottle": prior("bottle")}, rng=fresh_rng(0))
     assert np.isfinite(est.rotation).all() and est.scale > 0
     assert IcpConfig.from_dict({"yaw_offsets_deg": [0, 36]}).yaw_offsets_deg == (0.0, 36.0)
     assert len(IcpEstimator(yaw_offsets_deg=(0, 36))._starts) == 120
@@ -173,6 +177,6 @@ def test_config_knobs_and_errors():
     with pytest.raises(ValueError, match="num_start_rotations"):
         IcpConfig(num_start_rotations=61)
     with pytest.raises(KeyError, match="no shape prior"):
-        fast.estimate_instance(points, normals, "teapot", 1, {"bottle": prior("bottle")})
+        fast.estimate_instance(points, normals, "teapot", 1, {"bottle": prior("bottle")}, rng=fresh_rng(0))
     with pytest.raises(ValueError, match="at least 3"):
-        fast.estimate_instance(points[:1], normals[:1], "bottle", 1, {"bottle": prior("bottle")})
+        fast.estimate_instance(points[:1], normals[:1], "bottle", 1, {"bottle": prior("bottle")}, rng=fresh_rng(0))

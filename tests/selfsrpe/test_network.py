@@ -66,10 +66,10 @@ def _unused_before_refining(model) -> set[str]:
 
 
 def _training_loss(model, batch, latent_used):
-    encoded, centroid, extent = model.encode(batch)
+    g = torch.Generator().manual_seed(0)
+    encoded, centroid, extent = model.encode(batch, g)
     hyp = model.hypotheses(encoded, centroid, extent)
     latent = model.latent_code(encoded) if latent_used else None
-    g = torch.Generator().manual_seed(0)
     t = model.schedule.sample_timesteps(batch.priors.shape[0], g)
     noise = torch.randn(batch.priors.shape[0], TINY.shape_points, 3, generator=g)
     x0 = batch.priors[:, :TINY.shape_points]
@@ -140,11 +140,11 @@ def test_a_reverse_step_and_both_samplers_keep_the_prior_untouched():
     x = ddpm_step(model.schedule, lambda x, t: model.epsilon(x, t, priors, latent), x_T, 100, g)
     assert x.shape == x_T.shape and torch.isfinite(x).all() and not torch.equal(x, x_T)
     for sampler in ("full", "fast"):
-        shapes = model.reconstruct(priors, latent, sampler, torch.Generator().manual_seed(1))
+        shapes = model.reconstruct(priors, latent, sampler, generator=torch.Generator().manual_seed(1))
         assert shapes.shape == (2, TINY.shape_points, 3) and torch.isfinite(shapes).all()
     assert torch.equal(priors, kept)
     with pytest.raises(ValueError, match="accepted: full, fast"):
-        model.reconstruct(priors, latent, "slow")
+        model.reconstruct(priors, latent, "slow", generator=g)
 
 
 def test_estimate_picks_the_pair_with_the_smallest_chamfer_distance():
@@ -255,7 +255,7 @@ def test_instances_with_one_or_three_points_stay_finite(sampling):
     model = SelfSRPE(tiny(sampling=sampling))
     model.start_refinement()
     batch = random_batch(dtype=torch.float32, valid=[64, 3])
-    encoded, centroid, extent = model.encode(batch)
+    encoded, centroid, extent = model.encode(batch, torch.Generator().manual_seed(1))
     hyp = model.hypotheses(encoded, centroid, extent)
     (hyp.translations.sum() + hyp.scales.sum() + model.latent_code(encoded).sum()).backward()
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)

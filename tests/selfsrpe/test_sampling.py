@@ -41,6 +41,8 @@ def test_uniform_random_and_fps_modes():
     b = sample_points("random", xyz, feats, mask, prior, 6, torch.Generator().manual_seed(5))
     c = sample_points("random", xyz, feats, mask, prior, 6, torch.Generator().manual_seed(6))
     assert torch.equal(a, b) and not torch.equal(a, c) and mask[0, a[0]].all()
+    with pytest.raises(ValueError, match="random"):  # never torch's global generator
+        sample_points("random", xyz, feats, mask, prior, 6)
     fps = sample_points("fps", xyz, feats, mask, prior, 4)
     assert fps[:, 0].tolist() == [0, 0] and mask[0, fps[0]].all()
     with pytest.raises(ValueError, match="accepted: shape_guided"):
