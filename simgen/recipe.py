@@ -31,13 +31,64 @@ class ObjectsConfig:
     category_weights: Optional[dict[str, float]] = None
 
 
+USER_MESH_SIZE_MODES = ("range", "file")
+#: Units a user mesh file may be declared in (``assets.user_mesh_size.unit``), in metres.
+USER_MESH_UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+USER_MUG_HANDLE_MODES = ("auto", "declared")
+
+#: Default bounding-box diagonal range (metres) of user meshes per category: the span of the
+#: procedural family's diagonals (min-max of 150 draws each, rounded out to 5 mm), so that
+#: user-mesh and procedural datasets share one range of real sizes.
+DEFAULT_USER_MESH_DIAGONAL_RANGE: dict[str, tuple[float, float]] = {
+    "bottle": (0.17, 0.34),
+    "bowl": (0.17, 0.32),
+    "camera": (0.155, 0.235),
+    "can": (0.11, 0.20),
+    "laptop": (0.38, 0.63),
+    "mug": (0.145, 0.205),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class UserMeshSizeConfig:
+    """The real size (bounding-box diagonal, metres) of each user mesh: ``assets.user_mesh_size``.
+
+    ``mode: range`` (default): each instance's diagonal is drawn uniformly from
+    ``diagonal_range[category]``, whatever the file's units; every instance has its own draw,
+    from ``SeedSequence`` of (dataset seed, category name, file name), so it does not depend on
+    which other files or categories there are. ``mode: file``: the file's own size, its
+    coordinates read in ``unit`` (required: ``m``, ``cm`` or ``mm``), times a per-instance factor
+    drawn uniformly from ``[1 - jitter, 1 + jitter]`` (same seeding); a file whose size is
+    implausible in that unit (diagonal outside 1 cm - 3 m) is an error naming it.
+    """
+
+    mode: str = "range"
+    #: Per category ``[min, max]`` diagonal in metres (mode range); categories left out keep
+    #: ``DEFAULT_USER_MESH_DIAGONAL_RANGE``.
+    diagonal_range: dict[str, tuple[float, float]] = dataclasses.field(
+        default_factory=lambda: dict(DEFAULT_USER_MESH_DIAGONAL_RANGE))
+    #: Unit of the files' coordinates (mode file only): m, cm or mm.
+    unit: Optional[str] = None
+    #: Relative half-width of the per-instance size factor (mode file only), in [0, 0.5].
+    jitter: float = 0.0
+
+    def __post_init__(self):
+        # A recipe may give a few categories; the others keep their defaults (the stored recipe,
+        # e.g. in a manifest, then holds every range).
+        object.__setattr__(self, "diagonal_range", {**DEFAULT_USER_MESH_DIAGONAL_RANGE, **self.diagonal_range})
+
+    def __hash__(self) -> int:  # the dict field would make the recipe unhashable
+        return hash((self.mode, tuple(sorted(self.diagonal_range.items())), self.unit, self.jitter))
+
+
 @dataclasses.dataclass(frozen=True)
 class AssetsConfig:
     """Where instance meshes come from.
 
     ``source: procedural`` draws ``instances_per_category`` shapes per category from the parametric
-    families once per dataset (the dataset seed fixes them); ``source: folder`` loads
-    ``<user_mesh_root>/<category>/*.obj|ply|glb|stl``.
+    families once per dataset (each instance seeded by the dataset seed, its category's name and
+    its index); ``source: folder`` loads ``<user_mesh_root>/<category>/*.obj|ply|glb|stl``, sized
+    by ``user_mesh_size``, with mug handles labelled per ``user_mug_handle``.
     """
 
     source: str = "procedural"
@@ -45,6 +96,14 @@ class AssetsConfig:
     user_mesh_root: Optional[str] = None
     #: Skip (with a warning, counted) user meshes that fail validation instead of stopping.
     lenient: bool = False
+    #: Real size of user meshes (see UserMeshSizeConfig); default: a per-instance draw from a
+    #: per-category range, so that scale is not a constant of the category.
+    user_mesh_size: UserMeshSizeConfig = UserMeshSizeConfig()
+    #: Handle faces of user mugs (what handle visibility is measured on). ``auto``: the part the
+    #: file names ``handle`` (an OBJ object or group, a glTF node or mesh; case-insensitive) if it
+    #: has one, else found from the geometry (``simgen.assets.handles``). ``declared``: every
+    #: user mug must name its handle part; one that does not is an error naming the file.
+    user_mug_handle: str = "auto"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,6 +248,10 @@ def validate_recipe(recipe: Recipe, where: str) -> Recipe:
         raise ConfigError(f"{where}: assets.user_mesh_root is required when assets.source is 'folder'")
     if a.instances_per_category < 1:
         raise ConfigError(f"{where}: assets.instances_per_category must be >= 1, got {a.instances_per_category}")
+    check_user_mesh_size(a.user_mesh_size, f"{where}: assets.user_mesh_size")
+    if a.user_mug_handle not in USER_MUG_HANDLE_MODES:
+        raise ConfigError(f"{where}: assets.user_mug_handle: unknown mode {a.user_mug_handle!r}; "
+                          f"accepted: {', '.join(USER_MUG_HANDLE_MODES)}")
     p = recipe.placement
     if p.mode not in PLACEMENT_MODES:
         raise ConfigError(f"{where}: placement.mode: unknown mode {p.mode!r}; accepted: {', '.join(PLACEMENT_MODES)}")
@@ -219,6 +282,31 @@ def validate_recipe(recipe: Recipe, where: str) -> Recipe:
     if ob.points_per_instance < 1 or ob.min_visible_pixels < 1 or ob.gt_dense_points < 1 or ob.prior_points < 1:
         raise ConfigError(f"{where}: observation: point counts and min_visible_pixels must be >= 1")
     return recipe
+
+
+def check_user_mesh_size(size: UserMeshSizeConfig, where: str) -> None:
+    """Raise ConfigError naming ``where`` and the key when ``size`` is inconsistent."""
+    if size.mode not in USER_MESH_SIZE_MODES:
+        raise ConfigError(f"{where}.mode: unknown mode {size.mode!r}; accepted: {', '.join(USER_MESH_SIZE_MODES)}")
+    for category, diagonal in size.diagonal_range.items():
+        if category not in CATEGORIES:
+            raise ConfigError(f"{where}.diagonal_range: unknown category {category!r}; known: {', '.join(CATEGORIES)}")
+        check_range(f"{where}.diagonal_range.{category}", diagonal, lo=0.01, hi=3.0)
+    if size.mode == "file":
+        if size.unit not in USER_MESH_UNITS:
+            given = "missing" if size.unit is None else f"unknown unit {size.unit!r}"
+            raise ConfigError(f"{where}.unit: {given}; mode 'file' needs the unit of the files' coordinates, "
+                              f"one of {', '.join(USER_MESH_UNITS)}")
+        if not 0.0 <= size.jitter <= 0.5:
+            raise ConfigError(f"{where}.jitter = {size.jitter}: must be in [0, 0.5] (a relative half-width)")
+    else:
+        # Keys that mode range would silently ignore are mistakes worth naming.
+        if size.unit is not None:
+            raise ConfigError(f"{where}.unit applies to mode 'file' only (mode is {size.mode!r}); "
+                              f"remove it or set mode: file")
+        if size.jitter != 0.0:
+            raise ConfigError(f"{where}.jitter applies to mode 'file' only (mode range already draws each "
+                              f"instance's size from diagonal_range)")
 
 
 def recipe_from_mapping(mapping: dict, where: str = "<recipe>") -> Recipe:

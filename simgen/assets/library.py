@@ -29,6 +29,8 @@ class AssetPool:
 
     by_category: dict[str, list[Asset]]
     skipped: list[tuple[str, str]] = dataclasses.field(default_factory=list)
+    #: User mugs only: asset id -> ``declared``, ``detected`` or ``none`` (how the handle was labelled).
+    mug_handles: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def all_assets(self) -> list[Asset]:
         return [a for c in sorted(self.by_category) for a in self.by_category[c]]
@@ -44,10 +46,12 @@ def build_asset_pool(config: AssetsConfig, categories: tuple[str, ...], seed: in
     """Build the pool for ``categories``: procedural draws from ``seed`` or a user mesh folder.
 
     Each procedural instance has its own stream (``instance_rng``), so a category's assets
-    depend only on the seed, the category name and the instance index.
+    depend only on the seed, the category name and the instance index; so do user meshes'
+    size draws (seed, category name, file name; see ``simgen.assets.user_meshes``).
     """
     if config.source == "folder":
-        loaded = load_user_meshes(config.user_mesh_root, categories=categories, lenient=config.lenient)
+        loaded = load_user_meshes(config.user_mesh_root, seed=seed, categories=categories, lenient=config.lenient,
+                                  size=config.user_mesh_size, mug_handle=config.user_mug_handle)
         by_cat: dict[str, list[Asset]] = {c: [] for c in categories}
         for a in loaded.assets:
             by_cat[a.category].append(a)
@@ -56,7 +60,8 @@ def build_asset_pool(config: AssetsConfig, categories: tuple[str, ...], seed: in
             raise ValueError(
                 f"{config.user_mesh_root}: no usable meshes for categories {missing} that the recipe asks for"
             )
-        return AssetPool({c: sorted(v, key=lambda a: a.asset_id) for c, v in by_cat.items()}, loaded.skipped)
+        return AssetPool({c: sorted(v, key=lambda a: a.asset_id) for c, v in by_cat.items()}, loaded.skipped,
+                         loaded.mug_handles)
     by_cat = {}
     for category in categories:
         family = FAMILIES[category]

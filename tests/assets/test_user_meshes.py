@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from simgen import CATEGORIES
 from simgen.assets.base import PART_BODY, AssetError
-from simgen.assets.user_meshes import DEFAULT_METRIC_SCALE, UserMeshLoad, load_user_meshes
+from simgen.assets.user_meshes import UserMeshLoad, load_user_meshes
+from simgen.recipe import DEFAULT_USER_MESH_DIAGONAL_RANGE
 
 BOX_EXTENTS = (0.1, 0.2, 0.3)
 BOX_OFFSET = (5.0, -6.0, 7.0)
+SEED = 3
 
 
 def box() -> trimesh.Trimesh:
@@ -67,7 +68,8 @@ def test_every_format_loads_into_the_nocs_frame(tmp_path):
         write(tmp_path / "mug" / f"box{suffix[1:]}{suffix}", box())
     write_text(tmp_path / "mug" / "notes.txt", "ignored")
 
-    result = load_user_meshes(tmp_path)
+    with pytest.warns(UserWarning, match="4 of 4 user mugs have no handle"):  # boxes: nothing sticks out
+        result = load_user_meshes(tmp_path, seed=SEED)
 
     assert isinstance(result, UserMeshLoad) and result.skipped == []
     assert [a.asset_id for a in result.assets] == ["mug-boxglb", "mug-boxobj", "mug-boxply", "mug-boxstl"]
@@ -79,33 +81,17 @@ def test_every_format_loads_into_the_nocs_frame(tmp_path):
         np.testing.assert_allclose(asset.size, expected_size, atol=1e-6)  # orientation kept
         assert asset.mesh.is_watertight and asset.mesh.volume > 0
         assert asset.category == "mug"
-        assert asset.metric_scale == DEFAULT_METRIC_SCALE["mug"]
+        lo, hi = DEFAULT_USER_MESH_DIAGONAL_RANGE["mug"]
+        assert lo <= asset.metric_scale <= hi
         assert asset.params == {}
         assert Path(asset.source).parent == tmp_path / "mug"
         assert asset.part_labels.dtype == np.int8
         np.testing.assert_array_equal(asset.part_labels, np.full(len(asset.mesh.faces), PART_BODY))
 
 
-def test_default_metric_scales_cover_every_category_realistically():
-    assert sorted(DEFAULT_METRIC_SCALE) == sorted(CATEGORIES)
-    assert all(0.05 < scale < 0.8 for scale in DEFAULT_METRIC_SCALE.values())
-
-
-def test_metric_scale_overrides_and_their_checks(tmp_path):
-    write(tmp_path / "mug" / "a.obj", box())
-    write(tmp_path / "can" / "b.obj", box())
-    result = load_user_meshes(tmp_path, metric_scale={"mug": 0.2})
-    scales = {a.category: a.metric_scale for a in result.assets}
-    assert scales == {"mug": 0.2, "can": DEFAULT_METRIC_SCALE["can"]}
-    with pytest.raises(ValueError, match="teapot"):
-        load_user_meshes(tmp_path, metric_scale={"teapot": 0.2})
-    with pytest.raises(ValueError, match=r"metric_scale\['mug'\] = -1"):
-        load_user_meshes(tmp_path, metric_scale={"mug": -1})
-
-
 def test_textured_obj_seams_do_not_open_the_surface(tmp_path):
     textured_box_obj(tmp_path / "can" / "textured.obj")
-    (asset,) = load_user_meshes(tmp_path).assets
+    (asset,) = load_user_meshes(tmp_path, seed=SEED).assets
     assert asset.mesh.is_watertight and len(asset.mesh.vertices) == 8
 
 
@@ -124,7 +110,7 @@ def test_strict_mode_raises_naming_the_file_and_reason(tmp_path, name):
     write(tmp_path / "bowl" / "good.obj", box())
     path = writer(tmp_path / "bowl" / name)
     with pytest.raises(AssetError, match=f"{re.escape(str(path))}.*{reason}"):
-        load_user_meshes(tmp_path)
+        load_user_meshes(tmp_path, seed=SEED)
 
 
 def test_lenient_mode_skips_bad_files_with_a_warning_each(tmp_path):
@@ -132,7 +118,7 @@ def test_lenient_mode_skips_bad_files_with_a_warning_each(tmp_path):
     bad_paths = {str(writer(tmp_path / "bowl" / name)): reason for name, (writer, reason) in BAD_FILES.items()}
 
     with pytest.warns(UserWarning) as caught:
-        result = load_user_meshes(tmp_path, lenient=True)
+        result = load_user_meshes(tmp_path, seed=SEED, lenient=True)
 
     assert [a.asset_id for a in result.assets] == ["bowl-good"]
     assert len(caught) == len(BAD_FILES)
@@ -146,35 +132,35 @@ def test_duplicate_asset_ids_are_rejected(tmp_path):
     write(tmp_path / "mug" / "cup.obj", box())
     duplicate = write(tmp_path / "mug" / "cup.stl", box())
     with pytest.raises(AssetError, match=f"{re.escape(str(duplicate))}.*duplicate asset id 'mug-cup'"):
-        load_user_meshes(tmp_path)
+        load_user_meshes(tmp_path, seed=SEED)
     with pytest.warns(UserWarning, match="duplicate"):
-        assert len(load_user_meshes(tmp_path, lenient=True).assets) == 1
+        assert len(load_user_meshes(tmp_path, seed=SEED, lenient=True).assets) == 1
 
 
 def test_unknown_category_folder_is_named_with_the_valid_ones(tmp_path):
     write(tmp_path / "mug" / "a.obj", box())
     write(tmp_path / "mugs" / "b.obj", box())
     with pytest.raises(ValueError, match=r"mugs.*not a category.*'bottle'.*'mug'"):
-        load_user_meshes(tmp_path)
+        load_user_meshes(tmp_path, seed=SEED)
 
 
 def test_category_selection(tmp_path):
     write(tmp_path / "mug" / "a.obj", box())
     write(tmp_path / "laptop" / "b.obj", box())
-    assert [a.asset_id for a in load_user_meshes(tmp_path, categories=["laptop"]).assets] == ["laptop-b"]
+    assert [a.asset_id for a in load_user_meshes(tmp_path, seed=SEED, categories=["laptop"]).assets] == ["laptop-b"]
     with pytest.raises(ValueError, match="teapot"):
-        load_user_meshes(tmp_path, categories=["teapot"])
+        load_user_meshes(tmp_path, seed=SEED, categories=["teapot"])
 
 
 def test_missing_root_is_named(tmp_path):
     missing = tmp_path / "nowhere"
     with pytest.raises(FileNotFoundError, match=re.escape(str(missing))):
-        load_user_meshes(missing)
+        load_user_meshes(missing, seed=SEED)
 
 
 def test_no_usable_meshes_is_an_error_naming_the_root(tmp_path):
     with pytest.raises(AssetError, match=f"{re.escape(str(tmp_path))}: no usable meshes"):
-        load_user_meshes(tmp_path)
+        load_user_meshes(tmp_path, seed=SEED)
     write(tmp_path / "camera" / "open.obj", open_box())
     with pytest.warns(UserWarning), pytest.raises(AssetError, match="no usable meshes"):
-        load_user_meshes(tmp_path, lenient=True)
+        load_user_meshes(tmp_path, seed=SEED, lenient=True)
