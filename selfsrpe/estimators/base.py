@@ -73,6 +73,8 @@ class Estimator(Protocol):
 
     name: str
 
+    # Optional: ``seed`` (int) and ``configuration() -> dict``, recorded in the evaluation report.
+
     def estimate(self, scene: SceneObservation, priors: dict[str, np.ndarray]) -> list[list[InstanceEstimate]]:
         """One list of estimates per view of ``scene``, one estimate per observed instance."""
         ...
@@ -107,3 +109,7 @@ class PerViewEstimator:
                           priors: dict[str, np.ndarray], *, rng: np.random.Generator) -> InstanceEstimate:
         """One instance: (N0, 3) camera-frame points and normals; ``rng`` is its own Generator."""
         raise NotImplementedError
+
+    def configuration(self) -> dict:
+        """Plain data that, with ``seed`` and the data, defines the output (``metrics.json`` records it)."""
+        return {}

@@ -62,6 +62,7 @@ from scipy.spatial import cKDTree
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.geometry.rotation_group import icosahedral_group, rotation_angle
 from simgen.assets.library import farthest_point_sample
+from simgen.config import as_plain_dict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -559,6 +560,10 @@ class IcpEstimator(PerViewEstimator):
     @property
     def seed(self) -> int:
         return self.config.seed
+
+    def configuration(self) -> dict:
+        """Every ``IcpConfig`` field (the seed included), as plain data."""
+        return as_plain_dict(self.config)
 
     def estimate_view(self, view, priors, scene_index, view_index):
         """Per instance, with the view's depth image to tell occluded prior points from missing ones."""

@@ -14,11 +14,13 @@ perfect fit and a gap of 5 % of the object's diagonal gives e^-1. It ranks detec
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from simgen.config import as_plain_dict
 from simgen.dataset.observation_reader import ViewObservation
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.model.checkpoint import load_checkpoint
@@ -42,18 +44,29 @@ def resolve_checkpoint(path: str | Path) -> Path:
 class NetworkEstimator(PerViewEstimator):
     """Estimates from a ``SelfSRPE`` network (``sampler``: "fast" few-step DDIM, or "full" DDPM)."""
 
-    def __init__(self, model: SelfSRPE, sampler: str = "fast", seed: int = 0, name: str = "self-srpe"):
+    def __init__(self, model: SelfSRPE, sampler: str = "fast", seed: int = 0, name: str = "self-srpe",
+                 checkpoint: str | Path | None = None):
         if sampler not in ("fast", "full"):
             raise ValueError(f"unknown sampler {sampler!r}; accepted: fast, full")
         self.model = model.eval()
         self.sampler, self.name, self.seed = sampler, name, int(seed)
         item_seed_sequence(self.seed)  # a bad seed fails here, not at the first view
+        self.checkpoint = None if checkpoint is None else Path(checkpoint)
 
     @staticmethod
     def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0) -> "NetworkEstimator":
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
-        return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{checkpoint.parent.name or checkpoint.stem}")
+        return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{checkpoint.parent.name or checkpoint.stem}",
+                                checkpoint=checkpoint)
+
+    def configuration(self) -> dict:
+        """The checkpoint (path and sha256 of its bytes), the sampler, the phase and the ModelConfig."""
+        out = {"checkpoint": None, "checkpoint_sha256": None}
+        if self.checkpoint is not None:
+            out = {"checkpoint": str(self.checkpoint),
+                   "checkpoint_sha256": hashlib.sha256(self.checkpoint.read_bytes()).hexdigest()}
+        return {**out, "sampler": self.sampler, "phase": self.model.phase, "model": as_plain_dict(self.model.config)}
 
     def view_generators(self, scene_index: int, view_index: int) -> tuple[np.random.Generator, torch.Generator]:
         """The view's numpy Generator (subsampling) and CPU torch Generator (sampling, diffusion)."""

@@ -25,4 +25,12 @@ def headline_markdown(metrics: dict) -> str:
     lines.append("")
     lines.append("AP in percent (NOCS protocol: greedy per-class matching by score; correct oriented-box IoU); "
                  "CD: " + metrics["chamfer_units"] + ".")
+    if "dataset_manifest_sha256" in metrics:
+        record = metrics["estimator_record"]
+        software = metrics["software"]
+        lines.append("")
+        lines.append(f"Estimator `{record['class']}`, seed {record['seed']}, configuration in metrics.json; dataset "
+                     f"manifest sha256 `{metrics['dataset_manifest_sha256'][:16]}`; torch {software.get('torch')}, "
+                     f"selfsrpe source `{software.get('selfsrpe-source')}`, simgen source "
+                     f"`{software.get('simgen-source')}`.")
     return "\n".join(lines) + "\n"

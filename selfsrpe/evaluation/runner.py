@@ -1,6 +1,10 @@
 """Run an estimator over a dataset and score it: the one place, with ``oracle``, that reads
 ground truth. Writes ``metrics.json``, ``metrics.md``, mAP curve plots and scene overlays.
 
+``metrics.json`` also records what the figures came from (``selfsrpe.evaluation.provenance``):
+``estimator_record`` (name, class, seed, configuration), ``software`` (versions and source
+digests), ``dataset_manifest_sha256`` and the evaluated ``scene_indices``.
+
 Only observed instances (those present in the observations, i.e. detected) are scored: the
 estimators receive the detections, as in the NOCS protocol where a detector's masks are given.
 """
@@ -18,6 +22,7 @@ from tqdm import tqdm
 
 from selfsrpe.evaluation import average_precision as ap
 from selfsrpe.evaluation.figures import draw_scene_overlay, plot_ap_curves
+from selfsrpe.evaluation.provenance import estimator_record, manifest_sha256, software_versions
 from selfsrpe.evaluation.metrics import chamfer_distance, relative_scale_error, rotation_error_deg, translation_error_cm
 from selfsrpe.evaluation.report import headline_markdown
 from simgen.dataset.ground_truth_reader import GroundTruthReader
@@ -40,6 +45,7 @@ def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     observations = ObservationReader(data_dir)
+    dataset_hash = manifest_sha256(data_dir)
     truth = GroundTruthReader(data_dir)
     priors = observations.priors()
     indices = observations.indices[:max_scenes] if max_scenes else observations.indices
@@ -79,8 +85,13 @@ def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max
     categories = [c for c in headline if c != "mean"]
     metrics = {
         "estimator": estimator.name,
+        "estimator_record": estimator_record(estimator),
+        "seed": estimator_record(estimator)["seed"],
+        "software": software_versions(),
         "dataset": str(data_dir),
+        "dataset_manifest_sha256": dataset_hash,
         "scenes": len(indices),
+        "scene_indices": [int(i) for i in indices],
         "objects": objects,
         "seconds_per_object": seconds / max(objects, 1),
         "mean": dict(headline["mean"]),

@@ -85,6 +85,8 @@ def test_unknown_estimator_is_named(clean_dataset, tmp_path, capsys):
 
 
 def test_a_network_checkpoint_is_an_estimator_that_needs_no_ground_truth(clean_dataset, tmp_path, capsys):
+    import hashlib
+
     import torch
 
     from selfsrpe.estimators.network import NetworkEstimator
@@ -110,7 +112,35 @@ def test_a_network_checkpoint_is_an_estimator_that_needs_no_ground_truth(clean_d
     out = tmp_path / "report"
     assert main(["evaluate", "--data", str(clean_dataset), "--estimator", str(run / "model.pt"), "--out", str(out),
                  "--max-scenes", "1", "--overlays", "0"]) == 0
-    assert (out / "metrics.json").exists()
+    record = json.loads((out / "metrics.json").read_text())["estimator_record"]
+    assert record["configuration"]["checkpoint_sha256"] == hashlib.sha256((run / "model.pt").read_bytes()).hexdigest()
+    assert record["configuration"]["model"]["shape_points"] == TINY.shape_points and record["seed"] == 0
     assert main(["evaluate", "--data", str(clean_dataset), "--estimator", str(tmp_path / "obs_only"),
                  "--out", str(out)]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_metrics_json_records_estimator_configuration_seed_software_and_manifest_hash(clean_dataset, tmp_path):
+    import hashlib
+
+    import torch
+
+    from selfsrpe.estimators.icp import IcpEstimator
+    from simgen.dataset.manifest import software_versions
+
+    est = IcpEstimator(num_start_rotations=6, coarse_iterations=2, expand_best=0, top_k=1, iterations=2, seed=5)
+    m = evaluate_estimator(est, clean_dataset, tmp_path, max_scenes=1, overlay_scenes=0, progress=False).metrics
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["estimator"] == "icp" and saved["seed"] == 5
+    record = saved["estimator_record"]
+    assert record["class"] == "selfsrpe.estimators.icp.IcpEstimator" and record["seed"] == 5
+    assert record["configuration"]["num_start_rotations"] == 6 and record["configuration"]["seed"] == 5
+    assert record["configuration"]["scale_bounds"] == [0.8, 2.5]
+    manifest = (clean_dataset / layout.MANIFEST).read_bytes()
+    assert saved["dataset_manifest_sha256"] == hashlib.sha256(manifest).hexdigest()
+    assert saved["scene_indices"] == ObservationReader(clean_dataset).indices[:1]
+    software = saved["software"]
+    assert software["torch"] == torch.__version__ and len(software["selfsrpe-source"]) == 16
+    assert set(software_versions()) <= set(software)
+    assert m["dataset_manifest_sha256"] == saved["dataset_manifest_sha256"]
+    assert saved["dataset_manifest_sha256"][:16] in (tmp_path / "metrics.md").read_text()
