@@ -61,6 +61,7 @@ from scipy.spatial import cKDTree
 
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.geometry.rotation_group import icosahedral_group, rotation_angle
+from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.assets.library import farthest_point_sample
 from simgen.config import as_plain_dict
 
@@ -102,7 +103,8 @@ class IcpConfig:
         denoise_neighbours: neighbours of the along-ray denoising (0 disables it).
         confidence_scale: cost (as a fraction of the scale) at which the score is 1/e.
         symmetric_categories: categories whose hypotheses that differ only by a turn about the
-            NOCS y axis are duplicates (when choosing distinct hypotheses).
+            NOCS y axis are duplicates (when choosing distinct hypotheses); by default
+            ``simgen.Y_SYMMETRIC_CATEGORIES``, the one list of them.
         seed: the base of every instance's seed sequence (with scene, view and instance id).
         workers: threads for the nearest-neighbour queries.
     """
@@ -131,7 +133,7 @@ class IcpConfig:
     occlusion_margin: float = 0.01
     denoise_neighbours: int = 16
     confidence_scale: float = 0.05
-    symmetric_categories: tuple[str, ...] = ("bottle", "bowl", "can")
+    symmetric_categories: tuple[str, ...] = tuple(sorted(Y_SYMMETRIC_CATEGORIES))
     seed: int = 0
     workers: int = 2
 

@@ -44,6 +44,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from simgen import CATEGORIES
 from selfsrpe.evaluation.metrics import (
     SYMMETRY_ROTATIONS,
     BoxArrays,
@@ -53,7 +54,7 @@ from selfsrpe.evaluation.metrics import (
     translation_errors_cm,
 )
 
-NOCS_CATEGORIES = ("bottle", "bowl", "camera", "can", "laptop", "mug")
+NOCS_CATEGORIES = CATEGORIES  # the six NOCS categories, defined once in simgen
 
 #: IoU thresholds k / 100, k = 0..100 (each the double nearest its decimal value).
 IOU_THRESHOLDS = np.arange(101) / 100.0

@@ -15,13 +15,13 @@ from scipy.spatial.transform import Rotation
 
 from selfsrpe.estimators.base import InstanceEstimate
 from selfsrpe.estimators.icp import IcpConfig, IcpEstimator
+from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.assets.families import FAMILIES, make_procedural_asset
 from simgen.assets.library import category_prior
 from simgen.camera import Intrinsics
 from simgen.dataset.observation_reader import SceneObservation, ViewObservation
 from simgen.transforms import look_at
 
-SYMMETRIC = {"bottle", "bowl", "can"}
 K = Intrinsics().matrix.astype(np.float64)
 WIDTH, HEIGHT = Intrinsics().width, Intrinsics().height
 
@@ -111,7 +111,7 @@ def test_recovers_a_known_similarity_of_a_prior_shaped_partial_view(estimator, c
     if category == "mug":
         assert handle_pixels > 100  # the handle is in view, so the full rotation is defined
     est = estimator.estimate_instance(points, normals, category, 1, {category: prior(category)}, rng=fresh_rng(0))
-    rot, trans_cm, scale_err = errors(est, R, t, scale, category in SYMMETRIC)
+    rot, trans_cm, scale_err = errors(est, R, t, scale, category in Y_SYMMETRIC_CATEGORIES)
     assert rot < 10.0, f"{category}: rotation error {rot:.1f} deg"
     assert trans_cm < 1.0, f"{category}: translation error {trans_cm:.2f} cm"
     assert scale_err < 0.10, f"{category}: relative scale error {scale_err:.3f}"

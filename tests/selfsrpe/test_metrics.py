@@ -24,6 +24,7 @@ from selfsrpe.evaluation.metrics import (
     rotation_error_deg,
     translation_error_cm,
 )
+from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.dataset.ground_truth_reader import InstanceGroundTruth
 
 CUBE = np.ones(3) / np.sqrt(3)  # NOCS extents of a cube (norm 1): metric side = scale / sqrt(3)
@@ -369,7 +370,7 @@ def test_class_confusion_is_a_false_positive_and_unmatched_class_is_excluded():
 def _scene_set(seed=0, views=12):
     """Random views of all categories; mugs with and without a visible handle."""
     rng = np.random.default_rng(seed)
-    symmetric = {"bottle": True, "bowl": True, "can": True, "camera": False, "laptop": False}
+    symmetric = {c: c in Y_SYMMETRIC_CATEGORIES for c in ap.NOCS_CATEGORIES if c != "mug"}
     out = []
     for v in range(views):
         view = []
