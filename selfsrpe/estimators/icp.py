@@ -60,7 +60,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
-from selfsrpe.geometry.rotation_group import icosahedral_group, rotation_angle
+from selfsrpe.geometry.rotation_group import icosahedral_group
+from selfsrpe.geometry.transforms import rotation_about_y, rotation_angle, rotation_vector_to_matrix, skew
 from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.assets.library import farthest_point_sample
 from simgen.config import as_plain_dict
@@ -176,12 +177,6 @@ class IcpConfig:
 # -- rotations -------------------------------------------------------------------------------
 
 
-def _yaw(angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` radians about y."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
 def _start_rotations(num: int, yaw_offsets_deg: tuple[float, ...]) -> np.ndarray:
     """(num * len(yaws), 3, 3) starts R_g @ R_y(a): a farthest-point subset of the group, times yaws."""
     group = icosahedral_group()
@@ -192,7 +187,7 @@ def _start_rotations(num: int, yaw_offsets_deg: tuple[float, ...]) -> np.ndarray
         chosen.append(nxt)
         dist = np.minimum(dist, group.geodesic(nxt, np.arange(group.order)))
     base = group.rotations[np.sort(chosen)]
-    yaws = np.stack([_yaw(a) for a in np.radians(yaw_offsets_deg)])
+    yaws = rotation_about_y(np.radians(yaw_offsets_deg))
     return np.einsum("gij,yjk->gyik", base, yaws).reshape(-1, 3, 3)
 
 
@@ -204,8 +199,8 @@ def _box_expansions() -> np.ndarray:
     y on ±x or ±z (a camera or laptop taken for a box lying on another face).
     """
     flip = np.diag([1.0, -1.0, -1.0])
-    out = [_yaw(np.radians(a)) for a in range(0, 360, 30)]
-    out += [_yaw(np.radians(a)) @ flip for a in range(0, 360, 30)]
+    yaws = rotation_about_y(np.radians(np.arange(0, 360, 30)))
+    out = list(yaws) + list(yaws @ flip)
     for perm in ((1, 0, 2), (0, 2, 1), (2, 1, 0), (1, 2, 0), (2, 0, 1)):
         for signs in np.ndindex(2, 2, 2):
             M = np.zeros((3, 3))
@@ -348,20 +343,6 @@ def _umeyama(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
     return R, (S * D).sum(axis=1) / np.maximum(var_s, 1e-12), mu_s, mu_d
 
 
-def _skew(a: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) cross-product matrices of (..., 3) vectors."""
-    z = np.zeros(a.shape[:-1])
-    return np.stack([np.stack([z, -a[..., 2], a[..., 1]], -1), np.stack([a[..., 2], z, -a[..., 0]], -1),
-                     np.stack([-a[..., 1], a[..., 0], z], -1)], -2)
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    """(H, 3, 3) rotations exp([w]x) of (H, 3) rotation vectors."""
-    theta = np.linalg.norm(w, axis=1)
-    K = _skew(w / np.maximum(theta, 1e-12)[:, None])
-    return np.eye(3) + np.sin(theta)[:, None, None] * K + (1.0 - np.cos(theta))[:, None, None] * np.matmul(K, K)
-
-
 def _plane_step(x, p, n, w_plane, w_point, max_angle: float = 0.35):
     """One damped Gauss-Newton similarity step for batched correspondences (camera frame).
 
@@ -388,7 +369,7 @@ def _plane_step(x, p, n, w_plane, w_point, max_angle: float = 0.35):
     wq = w_point[..., None]
     wa = (wq * a).sum(1)
     waa = (w_point * (a * a).sum(-1)).sum(1)
-    Swa = _skew(wa)
+    Swa = skew(wa)
     A[:, :3, :3] += waa[:, None, None] * np.eye(3) - np.matmul(np.swapaxes(wq * a, 1, 2), a)
     A[:, :3, 3:6] += Swa
     A[:, 3:6, :3] -= Swa
@@ -403,7 +384,7 @@ def _plane_step(x, p, n, w_plane, w_point, max_angle: float = 0.35):
     delta = -np.linalg.solve(A + damp, b[..., None])[..., 0]
     dw = delta[:, :3]
     dw = dw * np.minimum(1.0, max_angle / np.maximum(np.linalg.norm(dw, axis=1), 1e-12))[:, None]
-    return _rodrigues(dw), 1.0 + np.clip(delta[:, 6], -0.3, 0.3), c, delta[:, 3:6]
+    return rotation_vector_to_matrix(dw), 1.0 + np.clip(delta[:, 6], -0.3, 0.3), c, delta[:, 3:6]
 
 
 def _converged(R, s, t, R_new, s_new, t_new, angle: float = 2e-4, rel: float = 2e-4) -> bool:

@@ -34,6 +34,8 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
+from selfsrpe.geometry.transforms import rotation_about_y, rotation_angle
+
 #: Corner signs in the order of NOCS ``get_3d_bbox``: (+,+,+), (+,+,-), (-,+,+), (-,+,-), (+,-,+),
 #: (+,-,-), (-,-,+), (-,-,-). The legacy IoU depends on this order (it compares corners by index).
 NOCS_CORNER_SIGNS = np.array(
@@ -79,9 +81,7 @@ def rotation_errors_deg(R_pred: np.ndarray, R_gt: np.ndarray, symmetric_about_y)
     sym = np.broadcast_to(np.asarray(symmetric_about_y, dtype=bool), (len(Rg),))
     # Geodesic angle of D = Rp Rg^T: cos = (tr D - 1) / 2, sin = |vee(D - D^T)| / 2.
     D = np.einsum("pik,gjk->pgij", Rp, Rg)
-    cos_g = (np.trace(D, axis1=-2, axis2=-1) - 1.0) / 2.0
-    skew = np.stack([D[..., 2, 1] - D[..., 1, 2], D[..., 0, 2] - D[..., 2, 0], D[..., 1, 0] - D[..., 0, 1]], axis=-1)
-    geodesic = np.arctan2(np.linalg.norm(skew, axis=-1) / 2.0, cos_g)
+    geodesic = rotation_angle(D)
     # Angle between the y axes (columns 1), normalised as in NOCS.
     yp = Rp[:, :, 1] / np.linalg.norm(Rp[:, :, 1], axis=-1, keepdims=True)
     yg = Rg[:, :, 1] / np.linalg.norm(Rg[:, :, 1], axis=-1, keepdims=True)
@@ -116,12 +116,6 @@ def relative_scale_error(s_pred: float, s_gt: float) -> float:
 # ---------------------------------------------------------------------------------------------
 # Boxes
 # ---------------------------------------------------------------------------------------------
-
-def rotation_about_y(theta: float) -> np.ndarray:
-    """(3, 3) right-handed rotation by ``theta`` radians about y (NOCS ``y_rotation_matrix``)."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
 
 def box_corners(scale: float, size: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(8, 3) camera-frame corners (metres) of the metric box ``scale * size`` posed by (R, t).
@@ -462,14 +456,6 @@ def _as_box_arrays(boxes) -> BoxArrays:
     return boxes if isinstance(boxes, BoxArrays) else BoxArrays.stack(boxes)
 
 
-def _rotations_about_y(angles: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotations about y by ``angles`` (radians)."""
-    c, s = np.cos(angles), np.sin(angles)
-    out = np.zeros((len(angles), 3, 3))
-    out[:, 0, 0], out[:, 0, 2], out[:, 1, 1], out[:, 2, 0], out[:, 2, 2] = c, s, 1.0, -s, c
-    return out
-
-
 def iou_3d_pairs(preds, gts, symmetric_about_y, n_rotations: int = SYMMETRY_ROTATIONS) -> np.ndarray:
     """(N,) exact 3D IoUs of N aligned (prediction, ground truth) pairs of **oriented** metric boxes.
 
@@ -499,7 +485,7 @@ def iou_3d_pairs(preds, gts, symmetric_about_y, n_rotations: int = SYMMETRY_ROTA
     pair = np.repeat(near, n_turns)
     k = np.arange(len(pair)) - np.repeat(np.cumsum(n_turns) - n_turns, n_turns)  # 0, 1, .. within a pair
     turn = k * (np.pi / n_rotations)
-    R_turned = np.matmul(p.rotation[pair], _rotations_about_y(turn))
+    R_turned = np.matmul(p.rotation[pair], rotation_about_y(turn))
     ious = oriented_box_ious(ext_p[pair], R_turned, p.translation[pair], ext_g[pair], g.rotation[pair],
                              g.translation[pair])
     np.maximum.at(out, pair, ious)
@@ -561,7 +547,7 @@ def iou_3d_legacy_nocs_pairs(preds, gts, symmetric_about_y, n_rotations: int = L
         raise ValueError(f"iou_3d_legacy_nocs_pairs needs as many predictions as ground truths, "
                          f"got {len(p)} and {len(g)}")
     sym = np.broadcast_to(np.asarray(symmetric_about_y, dtype=bool), (len(p),))
-    turns = _rotations_about_y(2 * np.pi * np.arange(n_rotations) / float(n_rotations))  # i = 0 first
+    turns = rotation_about_y(2 * np.pi * np.arange(n_rotations) / float(n_rotations))  # i = 0 first
     out = np.zeros(len(p))
     for start in range(0, len(p), 4096):
         k = slice(start, start + 4096)

@@ -32,36 +32,17 @@ from functools import lru_cache
 
 import numpy as np
 
+from selfsrpe.geometry.transforms import axis_angle_to_matrix, rotation_angle
+
 GROUP_ORDER = 60
 _PHI = (1.0 + 5.0**0.5) / 2.0
-
-
-def _axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
-    """(3, 3) float64 rotation by ``angle`` radians about ``axis`` (Rodrigues)."""
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
-
-
-def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """Rotation angle in [0, pi] radians of (..., 3, 3) rotation matrices.
-
-    atan2 of the sine (from the skew part) and the cosine (from the trace): accurate near 0 and
-    near pi, where the plain arccos of the trace loses digits.
-    """
-    R = np.asarray(R, dtype=np.float64)
-    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    skew = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    sin = np.linalg.norm(skew, axis=-1) / 2.0
-    return np.arctan2(sin, cos)
 
 
 def _generate_elements() -> np.ndarray:
     """(60, 3, 3) float64 group elements by closure of the two generators, canonically ordered."""
     v0 = np.array([0.0, 1.0, _PHI])
     face = v0 + np.array([0.0, -1.0, _PHI]) + np.array([_PHI, 0.0, 1.0])
-    generators = [_axis_angle_matrix(v0, 2 * np.pi / 5), _axis_angle_matrix(face, 2 * np.pi / 3)]
+    generators = [axis_angle_to_matrix(v0, 2 * np.pi / 5), axis_angle_to_matrix(face, 2 * np.pi / 3)]
     elements = [np.eye(3)]
     frontier = [np.eye(3)]
     while frontier:

@@ -24,20 +24,7 @@ import torch
 from torch import nn
 
 from selfsrpe.geometry.rotation_group import icosahedral_group
-
-
-def quaternion_to_matrix(q: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """(..., 4) quaternions (w, x, y, z), any norm -> (..., 3, 3) rotation matrices.
-
-    q is normalised first (norm clamped at ``eps``) so an unconstrained network output is a valid
-    rotation; q and -q give the same matrix.
-    """
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(eps)
-    w, x, y, z = q.unbind(-1)
-    rows = [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]
-    return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
+from selfsrpe.geometry.transforms import quaternion_to_matrix
 
 
 def masked_max_pool(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 from selfsrpe.estimators.base import InstanceEstimate
 from selfsrpe.evaluation import average_precision as ap
 from selfsrpe.evaluation.average_precision import GroundTruthBox, PredictedBox, evaluate
+from selfsrpe.geometry.transforms import rotation_about_y
 from selfsrpe.evaluation.metrics import (
     box_corners,
     chamfer_distance,
@@ -20,7 +21,6 @@ from selfsrpe.evaluation.metrics import (
     oriented_box_intersection_volumes,
     oriented_box_iou,
     relative_scale_error,
-    rotation_about_y,
     rotation_error_deg,
     translation_error_cm,
 )

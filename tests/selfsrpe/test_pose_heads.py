@@ -7,9 +7,9 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from selfsrpe.geometry.rotation_group import icosahedral_group
+from selfsrpe.geometry.transforms import quaternion_to_matrix
 from selfsrpe.model.group_layers import left_translation_permutation
-from selfsrpe.model.pose_heads import (PoseHypotheses, PoseHypothesisHead, ScaleHypothesisHead,
-                                       quaternion_to_matrix)
+from selfsrpe.model.pose_heads import PoseHypotheses, PoseHypothesisHead, ScaleHypothesisHead
 
 G = 60
 R = torch.as_tensor(icosahedral_group().rotations.copy(), dtype=torch.float64)

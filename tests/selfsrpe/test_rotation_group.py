@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from selfsrpe.geometry.rotation_group import GROUP_ORDER, icosahedral_group, icosahedral_rotations, rotation_angle
+from selfsrpe.geometry.rotation_group import GROUP_ORDER, icosahedral_group, icosahedral_rotations
+from selfsrpe.geometry.transforms import rotation_angle
 
 
 @pytest.fixture(scope="module")
