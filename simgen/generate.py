@@ -26,6 +26,7 @@ import trimesh
 from tqdm import tqdm
 
 from simgen.assets.library import AssetPool, build_asset_pool, category_prior
+from simgen.assets.seeds import name_key
 from simgen.collision import collision_mesh_path
 from simgen.config import as_plain_dict
 from simgen.dataset import layout
@@ -119,11 +120,12 @@ def prepare_dataset(out: Path, recipe: Recipe, seed: int, cache_dir: Path | None
             tmp = path.with_name(f".tmp-{path.name}")
             np.save(tmp, prior)
             os.replace(tmp, path)
-    for k, asset in enumerate(pool.all_assets()):
+    for asset in pool.all_assets():
         path = layout.gt_asset_path(out, asset.asset_id)
         if path.exists():
             continue
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xD3E5E, k]))
+        # Seeded by the asset's id, not its place in the pool: other categories don't move it.
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xD3E5E, name_key(asset.asset_id)]))
         dense, _ = trimesh.sample.sample_surface(asset.mesh, recipe.observation.gt_dense_points, seed=int(rng.integers(2**31)))
         write_npz(
             path,

@@ -17,6 +17,7 @@ from simgen.dataset.manifest import file_sha256
 from simgen.generate import generate_dataset, prepare_dataset
 from simgen.observations import extract_instances, stable_pixel_draw
 from simgen.pipeline import SceneGenerator, scene_rng
+from simgen.dataset.npz import read_npz
 
 SEED = 7
 
@@ -97,3 +98,13 @@ def test_a_flipped_mask_pixel_moves_one_cloud_point_not_the_cloud():
     for b, a in zip(before, after):
         old, new = {tuple(p) for p in b.points.tolist()}, {tuple(p) for p in a.points.tolist()}
         assert len(old ^ new) <= 2, f"instance {b.instance_id}: {len(old - new)} of 256 points changed"
+
+
+def test_ground_truth_dense_points_do_not_depend_on_the_other_categories(tmp_path, cache_dir):
+    for name, categories in (("a", ("mug", "bottle")), ("b", ("mug",))):
+        prepare_dataset(tmp_path / name, tiny("tabletop", objects__categories=categories), SEED, cache_dir, workers=1)
+    for asset in ("mug-0000", "mug-0001"):
+        a = read_npz(layout.gt_asset_path(tmp_path / "a", asset))
+        b = read_npz(layout.gt_asset_path(tmp_path / "b", asset))
+        assert np.array_equal(a["vertices"], b["vertices"]), f"{asset}: the pool itself moved"
+        assert np.array_equal(a["dense_points"], b["dense_points"]), f"{asset}: dense points moved with the other categories"
