@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from selfsrpe.data.clouds import distinct_point_indices
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.geometry.rotation_group import icosahedral_group
 from selfsrpe.geometry.transforms import rotation_about_y, rotation_angle, rotation_vector_to_matrix, skew
@@ -775,11 +776,11 @@ class IcpEstimator(PerViewEstimator):
         cfg = self.config
         P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         N = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(P.shape)
-        ok = np.isfinite(P).all(axis=1)
-        P, first = np.unique(P[ok], axis=0, return_index=True)  # drawn with replacement: repeats
+        keep = distinct_point_indices(P)  # drawn with replacement: each repeated point once
+        P = P[keep]
         if len(P) < 3:
             raise ValueError(f"a partial cloud needs at least 3 distinct finite points, got {len(P)}")
-        N = _cloud_normals(P, None if N is None else N[ok][first])
+        N = _cloud_normals(P, None if N is None else N[keep])
         if cfg.denoise_neighbours:
             P = _denoise_along_rays(P, N, cfg.denoise_neighbours)
         if not isinstance(rng, np.random.Generator):

@@ -102,8 +102,9 @@ def view_batch(view: ViewObservation, priors: dict[str, np.ndarray], observed_po
                rng: np.random.Generator, where: str = "view") -> tuple[InstanceBatch, list[str]]:
     """All observed instances of a view as one padded batch (and their categories).
 
-    Clouds are subsampled to ``observed_points`` (or padded, if a source gives fewer); priors are
-    resampled to ``prior_points``.
+    Each cloud's distinct points (a cloud drawn with replacement repeats some, which would bias
+    the centroid and radius that normalise it) are subsampled to ``observed_points`` (or padded, if
+    fewer); priors are resampled to ``prior_points``.
     """
     categories = [str(c) for c in view.categories]
     missing = sorted(set(categories) - set(priors))

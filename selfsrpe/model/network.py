@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from selfsrpe.data.clouds import distinct_point_indices
 from selfsrpe.diffusion.sampler import initial_points, sample_ddim, sample_ddpm
 from selfsrpe.diffusion.schedule import VarianceSchedule
 from selfsrpe.model.config import ModelConfig
@@ -66,16 +67,24 @@ class InstanceBatch:
                     num_points: int, rng: np.random.Generator, colours: Sequence[np.ndarray] | None = None
                     ) -> "InstanceBatch":
         """Stack variable-size clouds: more than ``num_points`` are subsampled (without replacement,
-        from ``rng``), fewer are padded (mask False). ``colours``: optional (n_i, E) per cloud."""
+        from ``rng``), fewer are padded (mask False). ``colours``: optional (n_i, E) per cloud.
+
+        Each cloud's points count once (``selfsrpe.data.clouds.distinct_point_indices``, as in
+        ICP): repeats of a cloud drawn with replacement, and non-finite rows, are dropped first, so
+        they bias neither the centroid and RMS radius that normalise the cloud nor its features.
+        """
         k = len(clouds)
         points = np.zeros((k, num_points, 3), np.float32)
         normal = np.zeros((k, num_points, 3), np.float32)
         mask = np.zeros((k, num_points), bool)
         colour = None if colours is None else np.zeros((k, num_points, np.shape(colours[0])[1]), np.float32)
         for i, (cloud, nrm) in enumerate(zip(clouds, normals)):
-            if len(cloud) == 0:
-                raise ValueError(f"instance {i}: empty cloud")
-            pick = rng.choice(len(cloud), num_points, replace=False) if len(cloud) > num_points else np.arange(len(cloud))
+            cloud, nrm = np.asarray(cloud).reshape(-1, 3), np.asarray(nrm).reshape(-1, 3)
+            distinct = distinct_point_indices(cloud)
+            if len(distinct) == 0:
+                raise ValueError(f"instance {i}: empty cloud (no finite point among {len(cloud)})")
+            pick = distinct[rng.choice(len(distinct), num_points, replace=False)] if len(distinct) > num_points \
+                else distinct
             points[i, :len(pick)], normal[i, :len(pick)], mask[i, :len(pick)] = cloud[pick], nrm[pick], True
             if colour is not None:
                 colour[i, :len(pick)] = np.asarray(colours[i])[pick]
