@@ -11,7 +11,7 @@ def _evaluate(args) -> int:
     from selfsrpe.estimators.registry import make_estimator
     from selfsrpe.evaluation.runner import evaluate_estimator
 
-    estimator = make_estimator(args.estimator, data_dir=args.data, seed=args.seed)
+    estimator = make_estimator(args.estimator, data_dir=args.data, seed=args.seed, config=args.estimator_config)
     result = evaluate_estimator(estimator, args.data, args.out, max_scenes=args.max_scenes,
                                 overlay_scenes=args.overlays)
     print((result.report_dir / "metrics.md").read_text())
@@ -80,7 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, help="report folder")
     e.add_argument("--max-scenes", type=int, help="only the first N scenes")
     e.add_argument("--overlays", type=int, default=3, help="scenes to draw boxes and shapes for")
-    e.add_argument("--seed", type=int, default=0, help="seed of randomised estimators")
+    e.add_argument("--estimator-config", metavar="FILE.yaml",
+                   help="settings of the estimator (icp: any IcpConfig fields, see selfsrpe/estimators/icp.py)")
+    e.add_argument("--seed", type=int, help="seed of randomised estimators (default: the configuration's, 0)")
     e.set_defaults(func=_evaluate)
     m = sub.add_parser("model", help="describe a Self-SRPE network; draw its pyramid on a scene")
     m.add_argument("--config", help="model configuration YAML (default: the built-in defaults)")

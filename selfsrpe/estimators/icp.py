@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -63,9 +64,9 @@ from selfsrpe.data.clouds import distinct_point_indices
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.geometry.rotation_group import icosahedral_group
 from selfsrpe.geometry.transforms import rotation_about_y, rotation_angle, rotation_vector_to_matrix, skew
-from simgen import Y_SYMMETRIC_CATEGORIES
+from simgen import CATEGORIES, Y_SYMMETRIC_CATEGORIES
 from simgen.assets.library import farthest_point_sample
-from simgen.config import as_plain_dict
+from simgen.config import ConfigError, as_plain_dict, load_dataclass, load_yaml_mapping
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,39 +141,49 @@ class IcpConfig:
     workers: int = 2
 
     def __post_init__(self) -> None:
+        # Direct construction may pass lists; YAML goes through the typed loader (``from_dict``).
         object.__setattr__(self, "yaw_offsets_deg", tuple(float(a) for a in self.yaw_offsets_deg))
         object.__setattr__(self, "scale_bounds", tuple(float(b) for b in self.scale_bounds))
         object.__setattr__(self, "symmetric_categories", tuple(str(c) for c in self.symmetric_categories))
         if not 1 <= self.num_start_rotations <= 60:
-            raise ValueError(f"num_start_rotations = {self.num_start_rotations}: accepted 1..60")
+            raise ConfigError(f"num_start_rotations = {self.num_start_rotations}: accepted 1..60")
         if not self.yaw_offsets_deg:
-            raise ValueError("yaw_offsets_deg: accepted a non-empty list of angles (0 for none)")
+            raise ConfigError("yaw_offsets_deg: accepted a non-empty list of angles (0 for none)")
         if not 0.0 < self.trim_fraction <= 1.0:
-            raise ValueError(f"trim_fraction = {self.trim_fraction}: accepted (0, 1]")
+            raise ConfigError(f"trim_fraction = {self.trim_fraction}: accepted (0, 1]")
         if len(self.scale_bounds) != 2 or not 0.0 < self.scale_bounds[0] <= self.scale_bounds[1]:
-            raise ValueError(f"scale_bounds = {self.scale_bounds}: accepted (low, high) with 0 < low <= high")
+            raise ConfigError(f"scale_bounds = {self.scale_bounds}: accepted (low, high) with 0 < low <= high")
+        unknown = sorted(set(self.symmetric_categories) - set(CATEGORIES))
+        if unknown:
+            raise ConfigError(f"symmetric_categories: unknown {unknown}; accepted {list(CATEGORIES)}")
         for key in ("coarse_points", "coarse_prior_points", "top_k"):
             if getattr(self, key) < 1:
-                raise ValueError(f"{key} = {getattr(self, key)}: accepted >= 1")
+                raise ConfigError(f"{key} = {getattr(self, key)}: accepted >= 1")
         for key in ("coarse_iterations", "expand_iterations", "iterations", "expand_best", "num_self_symmetries",
-                    "denoise_neighbours", "point_weight", "visibility_weight"):
+                    "denoise_neighbours", "point_weight", "visibility_weight", "seed"):
             if getattr(self, key) < 0:
-                raise ValueError(f"{key} = {getattr(self, key)}: accepted >= 0")
+                raise ConfigError(f"{key} = {getattr(self, key)}: accepted >= 0")
         for key in ("truncation", "score_truncation", "init_scale_ratio", "visibility_cell", "visibility_tolerance",
-                    "confidence_scale",
-                    "truncated_scale_bound", "workers"):
+                    "confidence_scale", "truncated_scale_bound", "workers"):
             if not getattr(self, key) > 0:
-                raise ValueError(f"{key} = {getattr(self, key)}: accepted > 0")
+                raise ConfigError(f"{key} = {getattr(self, key)}: accepted > 0")
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any] | None) -> "IcpConfig":
-        """Build from a (YAML) mapping; unknown keys are rejected by name."""
-        values = dict(values or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"icp config: unknown key(s) {unknown}; accepted {sorted(known)}")
-        return cls(**values)
+    def from_dict(cls, values: dict[str, Any] | None, where: str = "icp config") -> "IcpConfig":
+        """Build from a (YAML) mapping with the shared typed loader (``simgen.config``): unknown
+        keys and wrongly typed values are errors naming ``where`` and the key."""
+        try:
+            return load_dataclass(cls, dict(values or {}), where)
+        except ConfigError as exc:  # value checks in __post_init__ do not know the file
+            if str(exc).startswith(where):
+                raise
+            raise ConfigError(f"{where}: {exc}") from None
+
+
+def load_icp_config(path: str | Path) -> IcpConfig:
+    """Read an ``IcpConfig`` from YAML (any subset of its fields; the rest keep their defaults).
+    Errors name the file and the key."""
+    return IcpConfig.from_dict(load_yaml_mapping(path), str(path))
 
 
 # -- rotations -------------------------------------------------------------------------------
@@ -520,20 +531,23 @@ class IcpEstimator(PerViewEstimator):
     """Multi-start, visibility-aware scaled ICP of the category prior (see the module docstring).
 
     Args:
-        config: an ``IcpConfig`` or a mapping for ``IcpConfig.from_dict``; keyword arguments
-            override fields, e.g. ``IcpEstimator(num_start_rotations=30, iterations=10)``.
+        config: an ``IcpConfig``, a mapping for ``IcpConfig.from_dict`` or the path of a YAML file
+            for ``load_icp_config``; keyword arguments override fields, e.g.
+            ``IcpEstimator(num_start_rotations=30, iterations=10)``.
         seed: shortcut for ``config.seed``.
     """
 
     name = "icp"
 
     def __init__(self, config: IcpConfig | dict | None = None, seed: int | None = None, **overrides):
-        if not isinstance(config, IcpConfig):
+        if isinstance(config, (str, Path)):
+            config = load_icp_config(config)
+        elif not isinstance(config, IcpConfig):
             config = IcpConfig.from_dict(config)
         if seed is not None:
             overrides["seed"] = seed
         if overrides:
-            config = IcpConfig.from_dict({**dataclasses.asdict(config), **overrides})
+            config = IcpConfig.from_dict({**dataclasses.asdict(config), **overrides}, "IcpEstimator arguments")
         self.config = config
         self._starts = _start_rotations(config.num_start_rotations, config.yaw_offsets_deg)
         self._box = _box_expansions() if config.box_expansions else np.zeros((0, 3, 3))

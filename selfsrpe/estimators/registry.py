@@ -9,9 +9,22 @@ from simgen.dataset.ground_truth_reader import GroundTruthReader
 BASELINES = ("oracle", "centroid", "icp")
 
 
-def make_estimator(name: str, data_dir: str | Path | None = None, seed: int = 0):
+#: Estimators whose settings ``config`` (a YAML file) may give.
+CONFIGURABLE = ("icp",)
+
+
+def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | None = None,
+                   config: str | Path | None = None):
     """``oracle`` (needs the dataset's ground truth), ``centroid``, ``icp``, or a Self-SRPE checkpoint
-    (a ``.pt`` file from ``selfsrpe.model.checkpoint`` or a run folder holding ``model.pt``)."""
+    (a ``.pt`` file from ``selfsrpe.model.checkpoint`` or a run folder holding ``model.pt``).
+
+    ``config``: a YAML file of settings, for ``icp`` an ``IcpConfig`` (any subset of its fields;
+    unknown keys are errors naming the file and the key). ``seed``, when given, overrides the
+    configuration's seed (default 0).
+    """
+    if config is not None and name not in CONFIGURABLE:
+        raise ValueError(f"--estimator-config: estimator {name!r} takes no configuration file; "
+                         f"accepted for {', '.join(CONFIGURABLE)}")
     if name == "oracle":
         if data_dir is None:
             raise ValueError("the oracle estimator needs the dataset folder (it reads ground truth)")
@@ -25,11 +38,11 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int = 0)
     if name == "icp":
         from selfsrpe.estimators.icp import IcpEstimator
 
-        return IcpEstimator(seed=seed)
+        return IcpEstimator(config, seed=seed)
     path = Path(name)
     if path.exists():
         from selfsrpe.estimators.network import NetworkEstimator
 
-        return NetworkEstimator.from_checkpoint(path, seed=seed)
+        return NetworkEstimator.from_checkpoint(path, seed=0 if seed is None else seed)
     raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
                      "or the folder of a run holding model.pt")

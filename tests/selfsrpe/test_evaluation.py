@@ -144,3 +144,23 @@ def test_metrics_json_records_estimator_configuration_seed_software_and_manifest
     assert set(software_versions()) <= set(software)
     assert m["dataset_manifest_sha256"] == saved["dataset_manifest_sha256"]
     assert saved["dataset_manifest_sha256"][:16] in (tmp_path / "metrics.md").read_text()
+
+
+def test_cli_sets_the_icp_configuration_from_yaml(clean_dataset, tmp_path, capsys):
+    config = tmp_path / "icp.yaml"
+    config.write_text("num_start_rotations: 6\ncoarse_iterations: 2\nexpand_best: 0\ntop_k: 1\niterations: 2\n"
+                      "seed: 4\n")
+    out = tmp_path / "report"
+    assert main(["evaluate", "--data", str(clean_dataset), "--estimator", "icp", "--estimator-config", str(config),
+                 "--out", str(out), "--max-scenes", "1", "--overlays", "0"]) == 0
+    record = json.loads((out / "metrics.json").read_text())["estimator_record"]
+    assert record["configuration"]["num_start_rotations"] == 6 and record["configuration"]["iterations"] == 2
+    assert record["seed"] == 4  # from the file; --seed would override it
+    config.write_text("iterations: 2\nwarp_speed: 9\n")
+    assert main(["evaluate", "--data", str(clean_dataset), "--estimator", "icp", "--estimator-config", str(config),
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "icp.yaml" in err and "warp_speed" in err
+    assert main(["evaluate", "--data", str(clean_dataset), "--estimator", "centroid", "--estimator-config",
+                 str(config), "--out", str(out)]) == 2
+    assert "takes no configuration" in capsys.readouterr().err

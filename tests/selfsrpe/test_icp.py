@@ -6,6 +6,7 @@ sampled from) with the REAL275 camera, so the cloud is a true single-view partia
 
 from __future__ import annotations
 
+import dataclasses
 from functools import lru_cache
 
 import numpy as np
@@ -180,3 +181,34 @@ def test_config_knobs_and_errors():
         fast.estimate_instance(points, normals, "teapot", 1, {"bottle": prior("bottle")}, rng=fresh_rng(0))
     with pytest.raises(ValueError, match="at least 3"):
         fast.estimate_instance(points[:1], normals[:1], "bottle", 1, {"bottle": prior("bottle")}, rng=fresh_rng(0))
+
+
+def test_config_goes_through_the_typed_loader(tmp_path):
+    """IcpConfig is loaded like every other configuration: types checked, unknown keys and bad
+    values named with the file and the key (issue 8, item 9)."""
+    from selfsrpe.estimators.icp import load_icp_config
+    from simgen.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"iterations: expected an integer"):
+        IcpConfig.from_dict({"iterations": "5"})
+    with pytest.raises(ConfigError, match=r"iterations: expected an integer"):
+        IcpConfig.from_dict({"iterations": 2.5})
+    with pytest.raises(ConfigError, match=r"box_expansions: expected true/false"):
+        IcpConfig.from_dict({"box_expansions": "yes"})
+    with pytest.raises(ConfigError, match=r"scale_bounds: expected a list of 2"):
+        IcpConfig.from_dict({"scale_bounds": [0.5, 1.0, 2.0]})
+    with pytest.raises(ConfigError, match=r"symmetric_categories: unknown \['teapot'\]"):
+        IcpConfig.from_dict({"symmetric_categories": ["bowl", "teapot"]})
+    good = tmp_path / "icp.yaml"
+    good.write_text("num_start_rotations: 12\nyaw_offsets_deg: [0, 36]\nscale_bounds: [0.7, 3]\nseed: 4\n")
+    cfg = load_icp_config(good)
+    assert (cfg.num_start_rotations, cfg.yaw_offsets_deg, cfg.scale_bounds, cfg.seed) == (12, (0.0, 36.0), (0.7, 3.0), 4)
+    assert cfg.iterations == IcpConfig().iterations  # the rest keeps its defaults
+    assert IcpEstimator(good, seed=9).config == dataclasses.replace(cfg, seed=9)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("num_start_rotations: 61\n")
+    with pytest.raises(ConfigError, match=r"bad.yaml: num_start_rotations = 61: accepted 1..60"):
+        load_icp_config(bad)
+    bad.write_text("warp_speed: 9\n")
+    with pytest.raises(ConfigError, match=r"bad.yaml: unknown key 'warp_speed'"):
+        load_icp_config(bad)
