@@ -59,9 +59,10 @@ import open3d as o3d  # noqa: E402
 import torch  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
+from selfsrpe.data.batching import InstanceBatch  # noqa: E402
 from selfsrpe.model.config import ModelConfig  # noqa: E402
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes, select_hypotheses  # noqa: E402
-from selfsrpe.model.network import InstanceBatch, SelfSRPE  # noqa: E402
+from selfsrpe.model.network import SelfSRPE  # noqa: E402
 from selfsrpe.model.point_ops import farthest_point_sample, gather_points  # noqa: E402
 from simgen.assets.library import category_prior  # noqa: E402
 

@@ -49,7 +49,7 @@ def _model(args) -> int:
     print(f"| **total** | {sum(r[1] for r in rows):,} | {sum(r[2] for r in rows):,} |")
     if args.data:
         from simgen.dataset.observation_reader import ObservationReader
-        from selfsrpe.estimators.network import view_batch
+        from selfsrpe.data.batching import view_batch
         from selfsrpe.randomness import item_generators
 
         reader = ObservationReader(args.data)

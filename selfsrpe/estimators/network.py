@@ -25,7 +25,8 @@ from simgen.dataset.observation_reader import ViewObservation
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.model.checkpoint import load_checkpoint
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
-from selfsrpe.model.network import InstanceBatch, SelfSRPE
+from selfsrpe.data.batching import view_batch
+from selfsrpe.model.network import SelfSRPE
 from selfsrpe.randomness import item_generators, item_seed_sequence
 
 CHECKPOINT_NAME = "model.pt"
@@ -96,30 +97,3 @@ class NetworkEstimator(PerViewEstimator):
                                         scale=scale, size=size, shape=shape,
                                         score=float(np.exp(-float(rms[i]) / (0.05 * max(scale, 1e-6))))))
         return out
-
-
-def view_batch(view: ViewObservation, priors: dict[str, np.ndarray], observed_points: int, prior_points: int,
-               rng: np.random.Generator, where: str = "view") -> tuple[InstanceBatch, list[str]]:
-    """All observed instances of a view as one padded batch (and their categories).
-
-    Each cloud's distinct points (a cloud drawn with replacement repeats some, which would bias
-    the centroid and radius that normalise it) are subsampled to ``observed_points`` (or padded, if
-    fewer); priors are resampled to ``prior_points``.
-    """
-    categories = [str(c) for c in view.categories]
-    missing = sorted(set(categories) - set(priors))
-    if missing:
-        raise KeyError(f"{where}: no prior for categories {missing}")
-    for i in range(len(categories)):
-        if len(view.points[i]) == 0 or not (np.isfinite(view.points[i]).all() and np.isfinite(view.normals[i]).all()):
-            raise ValueError(f"{where}: instance {view.instance_ids[i]} has no points or non-finite ones")
-    clouds, normals = list(view.points), list(view.normals)
-    prior_sets = [_resample(priors[c], prior_points, rng) for c in categories]
-    return InstanceBatch.from_clouds(clouds, normals, prior_sets, observed_points, rng), categories
-
-
-def _resample(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Exactly ``count`` rows of ``points``: a random subset, or all of them plus random repeats."""
-    if len(points) >= count:
-        return points[rng.choice(len(points), count, replace=False)]
-    return points[np.concatenate([np.arange(len(points)), rng.choice(len(points), count - len(points))])]

@@ -16,7 +16,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from selfsrpe.model.network import Hypotheses, InstanceBatch, normalise_clouds  # noqa: E402
+from selfsrpe.data.batching import InstanceBatch  # noqa: E402
+from selfsrpe.model.network import Hypotheses, normalise_clouds  # noqa: E402
 from selfsrpe.model.transformer import EncoderOutput  # noqa: E402
 
 

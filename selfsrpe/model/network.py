@@ -3,7 +3,7 @@
 Inputs are batched over the K observed instances of a scene (or of a training batch) with
 padding masks, so one forward pass handles every instance whatever its point count:
 
-- ``InstanceBatch.points`` (K, N, 3): partial clouds, camera frame, metres; ``normals`` (K, N, 3)
+- ``InstanceBatch`` (``selfsrpe.data.batching``) ``.points`` (K, N, 3): partial clouds, camera frame, metres; ``normals`` (K, N, 3)
   unit normals; ``mask`` (K, N) bool; ``priors`` (K, Nr, 3): category priors, NOCS frame.
 
 Each cloud is normalised by its centroid c and RMS radius e (``normalise_clouds``) before the
@@ -20,13 +20,11 @@ the latent f = MLP([max-pool F_4, mean of the prior features after the last stag
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
 
-import numpy as np
 import torch
 from torch import nn
 
-from selfsrpe.data.clouds import distinct_point_indices
+from selfsrpe.data.batching import InstanceBatch
 from selfsrpe.diffusion.sampler import initial_points, sample_ddim, sample_ddpm
 from selfsrpe.diffusion.schedule import VarianceSchedule
 from selfsrpe.model.config import ModelConfig
@@ -38,59 +36,6 @@ from selfsrpe.model.pose_heads import PoseHypothesisHead, ScaleHypothesisHead
 from selfsrpe.model.sampling import kept_mask
 from selfsrpe.model.transformer import EncoderOutput, PriorAwarePyramidTransformer
 from selfsrpe.randomness import require_generator
-
-
-@dataclasses.dataclass
-class InstanceBatch:
-    """K instances, padded: points (K, N, 3) m camera frame, normals (K, N, 3), mask (K, N), priors
-    (K, Nr, 3) NOCS frame, and optional colours (K, N, E) (for ``encoder.colour_channels`` = E)."""
-
-    points: torch.Tensor
-    normals: torch.Tensor
-    mask: torch.Tensor
-    priors: torch.Tensor
-    colours: torch.Tensor | None = None
-
-    def __post_init__(self) -> None:
-        k, n, _ = self.points.shape
-        if self.normals.shape != self.points.shape or self.mask.shape != (k, n) or self.priors.shape[0] != k:
-            raise ValueError(f"inconsistent batch shapes: points {tuple(self.points.shape)}, normals "
-                             f"{tuple(self.normals.shape)}, mask {tuple(self.mask.shape)}, priors {tuple(self.priors.shape)}")
-        if self.colours is not None and self.colours.shape[:2] != (k, n):
-            raise ValueError(f"colours {tuple(self.colours.shape)} do not match points {tuple(self.points.shape)}")
-        if k and not bool(self.mask.any(1).all()):
-            empty = torch.nonzero(~self.mask.any(1)).flatten().tolist()
-            raise ValueError(f"instances {empty} have no valid point")
-
-    @staticmethod
-    def from_clouds(clouds: Sequence[np.ndarray], normals: Sequence[np.ndarray], priors: Sequence[np.ndarray],
-                    num_points: int, rng: np.random.Generator, colours: Sequence[np.ndarray] | None = None
-                    ) -> "InstanceBatch":
-        """Stack variable-size clouds: more than ``num_points`` are subsampled (without replacement,
-        from ``rng``), fewer are padded (mask False). ``colours``: optional (n_i, E) per cloud.
-
-        Each cloud's points count once (``selfsrpe.data.clouds.distinct_point_indices``, as in
-        ICP): repeats of a cloud drawn with replacement, and non-finite rows, are dropped first, so
-        they bias neither the centroid and RMS radius that normalise the cloud nor its features.
-        """
-        k = len(clouds)
-        points = np.zeros((k, num_points, 3), np.float32)
-        normal = np.zeros((k, num_points, 3), np.float32)
-        mask = np.zeros((k, num_points), bool)
-        colour = None if colours is None else np.zeros((k, num_points, np.shape(colours[0])[1]), np.float32)
-        for i, (cloud, nrm) in enumerate(zip(clouds, normals)):
-            cloud, nrm = np.asarray(cloud).reshape(-1, 3), np.asarray(nrm).reshape(-1, 3)
-            distinct = distinct_point_indices(cloud)
-            if len(distinct) == 0:
-                raise ValueError(f"instance {i}: empty cloud (no finite point among {len(cloud)})")
-            pick = distinct[rng.choice(len(distinct), num_points, replace=False)] if len(distinct) > num_points \
-                else distinct
-            points[i, :len(pick)], normal[i, :len(pick)], mask[i, :len(pick)] = cloud[pick], nrm[pick], True
-            if colour is not None:
-                colour[i, :len(pick)] = np.asarray(colours[i])[pick]
-        return InstanceBatch(torch.from_numpy(points), torch.from_numpy(normal), torch.from_numpy(mask),
-                             torch.as_tensor(np.stack(priors), dtype=torch.float32),
-                             None if colour is None else torch.from_numpy(colour))
 
 
 def normalise_clouds(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

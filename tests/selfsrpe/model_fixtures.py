@@ -7,7 +7,7 @@ import dataclasses
 import torch
 
 from selfsrpe.model.config import AblationConfig, DenoiserConfig, EncoderConfig, ModelConfig
-from selfsrpe.model.network import InstanceBatch
+from selfsrpe.data.batching import InstanceBatch
 
 TINY = ModelConfig(
     observed_points=64, prior_points=32, shape_points=32, fast_steps=3, selection_points=16,

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from selfsrpe.data.clouds import distinct_point_indices
-from selfsrpe.estimators.network import view_batch
-from selfsrpe.model.network import InstanceBatch, normalise_clouds
+from selfsrpe.data.batching import InstanceBatch, view_batch
+from selfsrpe.model.network import normalise_clouds
 from simgen.dataset.observation_reader import ViewObservation
 
 
@@ -62,3 +62,19 @@ def test_the_network_path_sees_the_same_points_as_icp():
     assert categories == ["can"] and len(kept) == 30
     assert np.array_equal(kept, cloud[distinct_point_indices(cloud)])  # exactly ICP's cloud, in its order
     assert torch.equal(batch.normals[0][batch.mask[0]], torch.from_numpy(normals[distinct_point_indices(cloud)]))
+
+
+def test_batching_is_shared_ground_for_estimators_and_trainers():
+    """selfsrpe.data.batching needs neither an estimator nor anything that reads ground truth, so a
+    trainer imports it as the network estimator does (issue 8, item 10)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, selfsrpe.data.batching as b; "
+            "bad = sorted(m for m in sys.modules if m.startswith(('selfsrpe.estimators', 'selfsrpe.evaluation')) "
+            "or m == 'simgen.dataset.ground_truth_reader'); "
+            "assert not bad, bad; assert b.InstanceBatch and b.view_batch")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    from selfsrpe.estimators import network
+    assert network.view_batch is view_batch

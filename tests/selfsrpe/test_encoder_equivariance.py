@@ -7,9 +7,10 @@ import dataclasses
 import pytest
 import torch
 
+from selfsrpe.data.batching import InstanceBatch
 from selfsrpe.geometry.rotation_group import icosahedral_group
 from selfsrpe.model.group_layers import left_translation_permutation
-from selfsrpe.model.network import InstanceBatch, SelfSRPE
+from selfsrpe.model.network import SelfSRPE
 
 from model_fixtures import random_batch, tiny
 

@@ -6,11 +6,12 @@ import dataclasses
 import pytest
 import torch
 
+from selfsrpe.data.batching import InstanceBatch
 from selfsrpe.diffusion.sampler import ddpm_step, initial_points
 from selfsrpe.model.config import ConfigError, load_model_config
 from selfsrpe.model.denoiser import sinusoidal_embedding
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
-from selfsrpe.model.network import InstanceBatch, SelfSRPE
+from selfsrpe.model.network import SelfSRPE
 
 from model_fixtures import TINY, random_batch, tiny
 

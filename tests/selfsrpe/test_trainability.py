@@ -7,8 +7,9 @@ parameters the right way round, which a gradient-exists test cannot show.
 import torch
 from scipy.spatial.transform import Rotation
 
+from selfsrpe.data.batching import InstanceBatch
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
-from selfsrpe.model.network import InstanceBatch, SelfSRPE
+from selfsrpe.model.network import SelfSRPE
 
 from model_fixtures import TINY, random_batch
 
