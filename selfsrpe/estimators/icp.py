@@ -5,7 +5,10 @@ to an instance's partial cloud (camera frame) with a similarity transform
 ``p_cam = s * R @ p_nocs + t`` and report the prior's box and points as size and shape (the
 baseline does not deform the shape). It reads only the observation and the priors.
 
-Method (hypotheses batched as (H, N, 3) numpy arrays; one cKDTree per prior, built once):
+Method (hypotheses batched as (H, N, 3) numpy arrays; one cKDTree per prior, built once). This
+module holds the configuration and the stages; the pieces live in ``selfsrpe.registration``:
+``preprocess`` (step 1), ``hypotheses`` (starts, look-alikes, distinct hypotheses), ``solver``
+(the similarity steps) and ``visibility`` (prior normals, z-buffer, occlusion):
 
 1. **Clean-up.** Each cloud point is moved along its viewing ray onto the plane of its
    neighbours (depth noise is mostly along the ray); missing normals are estimated.
@@ -62,8 +65,11 @@ from scipy.spatial import cKDTree
 
 from selfsrpe.data.clouds import distinct_point_indices
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
-from selfsrpe.geometry.rotation_group import icosahedral_group
-from selfsrpe.geometry.transforms import rotation_about_y, rotation_angle, rotation_vector_to_matrix, skew
+from selfsrpe.registration.hypotheses import box_expansions, distinct_hypotheses, near_symmetries, start_rotations
+from selfsrpe.registration.preprocess import cloud_normals, denoise_along_rays, median_spacing, robust_extent
+from selfsrpe.registration.solver import converged, plane_step, surface_distance, trim_weights
+from selfsrpe.registration.visibility import (DepthContext, occluded_points, prior_normals, touches_border,
+                                              visible_points)
 from simgen import CATEGORIES, Y_SYMMETRIC_CATEGORIES
 from simgen.assets.library import farthest_point_sample
 from simgen.config import ConfigError, as_plain_dict, load_dataclass, load_yaml_mapping
@@ -186,226 +192,6 @@ def load_icp_config(path: str | Path) -> IcpConfig:
     return IcpConfig.from_dict(load_yaml_mapping(path), str(path))
 
 
-# -- rotations -------------------------------------------------------------------------------
-
-
-def _start_rotations(num: int, yaw_offsets_deg: tuple[float, ...]) -> np.ndarray:
-    """(num * len(yaws), 3, 3) starts R_g @ R_y(a): a farthest-point subset of the group, times yaws."""
-    group = icosahedral_group()
-    chosen = [0]
-    dist = group.geodesic(0, np.arange(group.order))
-    while len(chosen) < min(num, group.order):
-        nxt = int(np.argmax(dist))
-        chosen.append(nxt)
-        dist = np.minimum(dist, group.geodesic(nxt, np.arange(group.order)))
-    base = group.rotations[np.sort(chosen)]
-    yaws = rotation_about_y(np.radians(yaw_offsets_deg))
-    return np.einsum("gij,yjk->gyik", base, yaws).reshape(-1, 3, 3)
-
-
-def _box_expansions() -> np.ndarray:
-    """(40, 3, 3) NOCS-frame rotations E tried as R @ E around a good hypothesis R.
-
-    The discrete confusions of box-like shapes: 12 yaws about y in 30° steps (a mug handle),
-    the same upside down (Rx(180°) after the yaw), and the 16 axis-aligned 90° rotations that lay
-    y on ±x or ±z (a camera or laptop taken for a box lying on another face).
-    """
-    flip = np.diag([1.0, -1.0, -1.0])
-    yaws = rotation_about_y(np.radians(np.arange(0, 360, 30)))
-    out = list(yaws) + list(yaws @ flip)
-    for perm in ((1, 0, 2), (0, 2, 1), (2, 1, 0), (1, 2, 0), (2, 0, 1)):
-        for signs in np.ndindex(2, 2, 2):
-            M = np.zeros((3, 3))
-            M[np.arange(3), perm] = 1.0 - 2.0 * np.asarray(signs)
-            if np.linalg.det(M) > 0 and abs(M[1, 1]) < 0.5:
-                out.append(M)
-    return np.stack(out)
-
-
-def _distinct(order, R, t, s, count: int, symmetric: bool, angle: float = np.radians(15.0),
-              offset: float = 0.1) -> np.ndarray:
-    """Greedy non-maximum suppression over hypotheses taken in ``order``.
-
-    Keeps up to ``count`` hypotheses that each differ from all kept ones by more than ``angle``
-    (between the y axes when ``symmetric``) or by more than ``offset`` times the scale in
-    translation.
-    """
-    kept: list[int] = []
-    for i in order:
-        duplicate = False
-        for j in kept:
-            if np.linalg.norm(t[i] - t[j]) > offset * s[j]:
-                continue
-            if symmetric:
-                a = np.arccos(np.clip(R[i][:, 1] @ R[j][:, 1], -1.0, 1.0))
-            else:
-                a = rotation_angle(R[i].T @ R[j])
-            if a < angle:
-                duplicate = True
-                break
-        if not duplicate:
-            kept.append(int(i))
-            if len(kept) == count:
-                break
-    return np.asarray(kept, dtype=np.int64)
-
-
-# -- point-set helpers -----------------------------------------------------------------------
-
-
-def _median_spacing(tree: cKDTree, points: np.ndarray) -> float:
-    nn, _ = tree.query(points, k=2)
-    return float(max(np.median(nn[:, 1]), 1e-9))
-
-
-def _cloud_normals(P: np.ndarray, normals: np.ndarray | None, k: int = 16) -> np.ndarray:
-    """(M, 3) unit normals of camera-frame cloud P, facing the camera; invalid ones re-estimated."""
-    if normals is not None:
-        n = np.array(normals, dtype=np.float64)
-        norm = np.linalg.norm(n, axis=1)
-        bad = ~np.isfinite(norm) | (norm < 0.5)
-    else:
-        n = np.zeros_like(P)
-        bad = np.ones(len(P), dtype=bool)
-    if bad.any():
-        _, idx = cKDTree(P).query(P[bad], k=min(k, len(P)))
-        nb = P[idx] - P[idx].mean(axis=1, keepdims=True)
-        _, _, vt = np.linalg.svd(nb, full_matrices=False)
-        n[bad] = vt[:, 2]
-        norm = np.linalg.norm(n, axis=1)
-    n = n / np.maximum(norm, 1e-12)[:, None]
-    n[(n * P).sum(axis=1) > 0] *= -1.0
-    return n
-
-
-def _denoise_along_rays(P: np.ndarray, N: np.ndarray, k: int) -> np.ndarray:
-    """Move each point along its viewing ray onto the plane (centroid, normal) of its k neighbours.
-
-    One moving-least-squares projection step; the shift is capped at twice the neighbourhood's
-    own spread along the normal, so clean clouds barely move and edges are not dragged.
-    """
-    if k < 3 or len(P) < k:
-        return P
-    _, idx = cKDTree(P).query(P, k=k)
-    nb = P[idx]
-    c = nb.mean(axis=1)
-    ray = P / np.maximum(np.linalg.norm(P, axis=1, keepdims=True), 1e-9)
-    off = ((P - c) * N).sum(axis=1)
-    dn = (ray * N).sum(axis=1)
-    dn = np.where(np.abs(dn) < 0.3, np.where(dn < 0, -0.3, 0.3), dn)  # grazing rays: bounded step
-    spread = np.sqrt((((nb - c[:, None]) * N[:, None]) ** 2).sum(axis=2).mean(axis=1))
-    step = np.clip(-off / dn, -2.0 * spread - 1e-5, 2.0 * spread + 1e-5)
-    return P + step[:, None] * ray
-
-
-def _robust_extent(points: np.ndarray) -> float:
-    """Diagonal (metres) of the principal-axis box of the central 96 % of the cloud per axis."""
-    centred = points - points.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    lo, hi = np.percentile(centred @ vt.T, [2.0, 98.0], axis=0)
-    return float(max(np.linalg.norm(hi - lo), 1e-4))
-
-
-def _surface_distance(e: np.ndarray, n: np.ndarray, radius) -> tuple[np.ndarray, np.ndarray]:
-    """Surface distance of offsets e (..., 3) at unit normals n: normal part, plus the tangential
-    part beyond ``radius`` (the sampling spacing, broadcastable to e[..., 0]).
-
-    Returns the distance and the tangential excess (both (...,))."""
-    en = (e * n).sum(-1)
-    et = np.sqrt(np.maximum((e * e).sum(-1) - en * en, 0.0))
-    excess = np.maximum(et - radius, 0.0)
-    return np.sqrt(en * en + excess * excess), excess
-
-
-def _trim_weights(dist: np.ndarray, valid: np.ndarray, fraction: float) -> np.ndarray:
-    """(H, M) 0/1 weights keeping, per row, the ``fraction`` closest valid correspondences."""
-    if fraction >= 1.0:
-        return valid.astype(np.float64)
-    d = np.where(valid, dist, np.inf)
-    count = np.clip((valid.sum(axis=1) * fraction).astype(int), 1, d.shape[1])
-    thresh = np.take_along_axis(np.sort(d, axis=1), (count - 1)[:, None], axis=1)
-    return (valid & (d <= thresh)).astype(np.float64)
-
-
-# -- similarity steps ------------------------------------------------------------------------
-
-
-def _umeyama(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
-    """Batched weighted similarity fit ``dst ~ s R src + t`` (closed form).
-
-    Args:
-        src, dst: (H, M, 3) corresponding points; w: (H, M) non-negative weights.
-
-    Returns:
-        R (H, 3, 3), s (H,), and the weighted means of src and dst (H, 3) (t = mu_d - s R mu_s).
-    """
-    wn = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
-    mu_s = np.einsum("hm,hmi->hi", wn, src)
-    mu_d = np.einsum("hm,hmi->hi", wn, dst)
-    xs = src - mu_s[:, None]
-    xd = dst - mu_d[:, None]
-    cov = np.matmul(np.swapaxes(xd * wn[..., None], 1, 2), xs)
-    U, S, Vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
-    d[d == 0] = 1.0
-    D = np.ones((len(w), 3))
-    D[:, 2] = d
-    R = np.matmul(U * D[:, None, :], Vt)
-    var_s = np.einsum("hm,hmi,hmi->h", wn, xs, xs)
-    return R, (S * D).sum(axis=1) / np.maximum(var_s, 1e-12), mu_s, mu_d
-
-
-def _plane_step(x, p, n, w_plane, w_point, max_angle: float = 0.35):
-    """One damped Gauss-Newton similarity step for batched correspondences (camera frame).
-
-    Minimises sum w_plane (n.(x' - p))^2 + w_point |x' - p|^2 over
-    x' = (1 + ds) exp([dw]x) (x - c) + c + dt, c the weighted centroid of x.
-
-    Args:
-        x: (H, M, 3) current model points; p: (H, M, 3) their targets; n: (H, M, 3) unit normals
-            at the targets; w_plane, w_point: (H, M) weights.
-
-    Returns:
-        dR (H, 3, 3), the scale factor 1 + ds (H,), the centre c (H, 3) and dt (H, 3).
-    """
-    wsum = np.maximum((w_plane + w_point).sum(axis=1, keepdims=True), 1e-12)
-    c = ((w_plane + w_point)[..., None] * x).sum(axis=1) / wsum
-    a = x - c[:, None]
-    e = x - p
-    J = np.concatenate([np.cross(a, n), n, (n * a).sum(-1, keepdims=True)], axis=-1)  # (H, M, 7)
-    Jw = J * w_plane[..., None]
-    A = np.matmul(np.swapaxes(Jw, 1, 2), J)
-    b = np.einsum("hmi,hm->hi", Jw, (n * e).sum(-1))
-    # Point rows J = [-[a]x, I, a], summed in closed form: sum w [a]x^T [a]x = sum w (|a|^2 I - a a^T),
-    # sum w [a]x = [sum w a]x, and [a]x^T a = 0.
-    wq = w_point[..., None]
-    wa = (wq * a).sum(1)
-    waa = (w_point * (a * a).sum(-1)).sum(1)
-    Swa = skew(wa)
-    A[:, :3, :3] += waa[:, None, None] * np.eye(3) - np.matmul(np.swapaxes(wq * a, 1, 2), a)
-    A[:, :3, 3:6] += Swa
-    A[:, 3:6, :3] -= Swa
-    A[:, 3:6, 3:6] += w_point.sum(1)[:, None, None] * np.eye(3)
-    A[:, 6, 6] += waa
-    A[:, 3:6, 6] += wa
-    A[:, 6, 3:6] += wa
-    b[:, :3] += (wq * np.cross(a, e)).sum(1)
-    b[:, 3:6] += (wq * e).sum(1)
-    b[:, 6] += (w_point * (a * e).sum(-1)).sum(1)
-    damp = (1e-6 * np.trace(A, axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(7)
-    delta = -np.linalg.solve(A + damp, b[..., None])[..., 0]
-    dw = delta[:, :3]
-    dw = dw * np.minimum(1.0, max_angle / np.maximum(np.linalg.norm(dw, axis=1), 1e-12))[:, None]
-    return rotation_vector_to_matrix(dw), 1.0 + np.clip(delta[:, 6], -0.3, 0.3), c, delta[:, 3:6]
-
-
-def _converged(R, s, t, R_new, s_new, t_new, angle: float = 2e-4, rel: float = 2e-4) -> bool:
-    """Whether every hypothesis moved less than ``angle`` radians and ``rel`` times its scale."""
-    moved_angle = rotation_angle(np.matmul(np.swapaxes(R, 1, 2), R_new))
-    moved = np.maximum(np.linalg.norm(t_new - t, axis=1), np.abs(s_new - s)) / s
-    return bool(np.all(moved_angle < angle) and np.all(moved < rel))
-
-
 # -- models ----------------------------------------------------------------------------------
 
 
@@ -434,14 +220,6 @@ class _Cloud:
 
 
 @dataclasses.dataclass
-class DepthContext:
-    """What ``estimate_view`` adds to a cloud: the view's z-depth image (H, W) and K (3, 3)."""
-
-    depth: np.ndarray
-    K: np.ndarray
-
-
-@dataclasses.dataclass
 class IcpResult:
     """The selected hypothesis, and the costs (metres) of all finally refined ones."""
 
@@ -450,81 +228,6 @@ class IcpResult:
     scale: float
     cost: float
     costs: np.ndarray
-
-
-def _fibonacci_sphere(count: int) -> np.ndarray:
-    """(count, 3) nearly uniform unit directions."""
-    i = np.arange(count) + 0.5
-    z = 1.0 - 2.0 * i / count
-    phi = np.pi * (1.0 + 5.0**0.5) * i
-    r = np.sqrt(1.0 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
-def _prior_normals(prior: np.ndarray, tree: cKDTree, spacing: float, k: int = 12, directions: int = 128) -> np.ndarray:
-    """(N, 3) outward unit normals of a prior point set (no mesh at hand).
-
-    Directions from a PCA of the k nearest neighbours; orientation by votes: seen from many
-    directions (orthographic z-buffers), a point that is front-most faces the viewer. That is
-    what keeps thin parts (a laptop lid, a mug wall) apart, where neighbourhood propagation
-    would mix the two faces. Points never front-most point away from the centroid.
-    """
-    _, idx = tree.query(prior, k=min(k, len(prior)))
-    nb = prior[idx] - prior[idx].mean(axis=1, keepdims=True)
-    _, _, vt = np.linalg.svd(nb, full_matrices=False)
-    n = vt[:, 2]
-    votes = np.zeros(len(prior))
-    cell = 2.0 * spacing
-    for d in _fibonacci_sphere(directions):
-        a = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
-        a /= np.linalg.norm(a)
-        b = np.cross(d, a)
-        depth = prior @ d  # a viewer looking along +d sees small depths first
-        iu = np.floor((prior @ a) / cell).astype(np.int64)
-        iv = np.floor((prior @ b) / cell).astype(np.int64)
-        key = (iu - iu.min()) * (iv.max() - iv.min() + 1) + (iv - iv.min())
-        zmin = np.full(int(key.max()) + 1, np.inf)
-        np.minimum.at(zmin, key, depth)
-        front = depth <= zmin[key] + 0.5 * spacing
-        nd = n[front] @ d
-        votes[front] -= nd  # facing the viewer means n . d < 0
-    outward = ((prior - prior.mean(axis=0)) * n).sum(axis=1)
-    sign = np.where(votes != 0, np.sign(votes), np.where(outward < 0, -1.0, 1.0))
-    return n * sign[:, None]
-
-
-def _near_symmetries(prior: np.ndarray, tree: cKDTree, count: int, symmetric: bool, workers: int,
-                     iterations: int = 15, sample: int = 384) -> tuple[np.ndarray, np.ndarray]:
-    """The prior's ``count`` best approximate self-symmetries (non-identity, mutually distinct).
-
-    Rigid ICP of a farthest-point subset of the prior onto the whole prior from each of the 60
-    group rotations, ranked by the symmetric mean nearest-neighbour residual: the poses a partial
-    view can hardly tell from the right one. Returns rotations (S, 3, 3) and offsets (S, 3)
-    such that ``E @ q + tau`` maps the prior approximately onto itself.
-    """
-    if count <= 0:
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
-    S = prior[farthest_point_sample(prior, sample, np.random.default_rng(0))]
-    R = icosahedral_group().rotations.copy()
-    t = np.zeros((len(R), 3))
-    for _ in range(iterations):
-        X = np.matmul(S, np.swapaxes(R, 1, 2)) + t[:, None]
-        _, idx = tree.query(X.reshape(-1, 3), workers=workers)
-        R, _, mu_s, mu_d = _umeyama(np.broadcast_to(S, X.shape), prior[idx.reshape(len(R), -1)],
-                                    np.ones((len(R), len(S))))
-        t = mu_d - np.einsum("hij,hj->hi", R, mu_s)
-    X = np.matmul(S, np.swapaxes(R, 1, 2)) + t[:, None]
-    forward, _ = tree.query(X.reshape(-1, 3), workers=workers)
-    back, _ = cKDTree(S).query(X.reshape(len(R), -1, 3).transpose(1, 0, 2).reshape(-1, 3), workers=workers)
-    back = np.zeros(len(R)) if len(back) == 0 else back.reshape(len(S), len(R)).mean(axis=0)
-    residual = (forward.reshape(len(R), -1).mean(axis=1) + back) / 2
-    # Distinct from the identity (index 0 below) and from each other.
-    R_all = np.concatenate([np.eye(3)[None], R])
-    t_all = np.concatenate([np.zeros((1, 3)), t])
-    order = np.concatenate([[0], np.argsort(residual, kind="stable") + 1])
-    keep = _distinct(order, R_all, t_all, np.ones(len(R_all)), count + 1, symmetric, offset=np.inf)
-    keep = keep[keep != 0]
-    return R_all[keep], t_all[keep]
 
 
 class IcpEstimator(PerViewEstimator):
@@ -549,8 +252,8 @@ class IcpEstimator(PerViewEstimator):
         if overrides:
             config = IcpConfig.from_dict({**dataclasses.asdict(config), **overrides}, "IcpEstimator arguments")
         self.config = config
-        self._starts = _start_rotations(config.num_start_rotations, config.yaw_offsets_deg)
-        self._box = _box_expansions() if config.box_expansions else np.zeros((0, 3, 3))
+        self._starts = start_rotations(config.num_start_rotations, config.yaw_offsets_deg)
+        self._box = box_expansions() if config.box_expansions else np.zeros((0, 3, 3))
         self._models: dict[tuple, _PriorModel] = {}
 
     # -- the estimator contract ----------------------------------------------------------------
@@ -602,15 +305,15 @@ class IcpEstimator(PerViewEstimator):
         if model is None:
             cfg = self.config
             tree = cKDTree(prior)
-            E, tau = _near_symmetries(prior, tree, cfg.num_self_symmetries, category in cfg.symmetric_categories,
+            E, tau = near_symmetries(prior, tree, cfg.num_self_symmetries, category in cfg.symmetric_categories,
                                       cfg.workers)
             size = prior.max(axis=0) - prior.min(axis=0)
-            spacing = _median_spacing(tree, prior)
-            normals = _prior_normals(prior, tree, spacing)
+            spacing = median_spacing(tree, prior)
+            normals = prior_normals(prior, tree, spacing)
             sub_idx = farthest_point_sample(prior, cfg.coarse_prior_points, np.random.default_rng(0))
             sub = prior[sub_idx]
             sub_tree = cKDTree(sub)
-            coarse = _PriorModel(sub, normals[sub_idx], sub_tree, size, _median_spacing(sub_tree, sub), E, tau)
+            coarse = _PriorModel(sub, normals[sub_idx], sub_tree, size, median_spacing(sub_tree, sub), E, tau)
             model = _PriorModel(prior, normals, tree, size, spacing, E, tau, coarse)
             self._models[key] = model
         return model
@@ -618,7 +321,7 @@ class IcpEstimator(PerViewEstimator):
     @staticmethod
     def _cloud(P: np.ndarray, N: np.ndarray) -> _Cloud:
         tree = cKDTree(P)
-        return _Cloud(P, N, tree, _median_spacing(tree, P))
+        return _Cloud(P, N, tree, median_spacing(tree, P))
 
     # -- geometry of hypotheses ------------------------------------------------------------------
 
@@ -628,50 +331,10 @@ class IcpEstimator(PerViewEstimator):
         return s[:, None, None] * np.matmul(model.points, np.swapaxes(R, 1, 2)) + t[:, None, :]
 
     def _visible(self, X: np.ndarray, s: np.ndarray, model: _PriorModel, R: np.ndarray) -> np.ndarray:
-        """(H, N) bool: prior points (H, N, 3, camera frame) not hidden by the prior itself.
+        """(H, N) bool: prior points X (H, N, 3) not hidden by the prior itself (``visible_points``)."""
+        return visible_points(X, R, s, model.normals, model.spacing, self.config.visibility_cell,
+                              self.config.visibility_tolerance)
 
-        Back-face culling with the prior's outward normals (which alone settles thin parts), then
-        a z-buffer over perspective-projected points with cells of ``visibility_cell`` point
-        spacings at the object's depth: a point is visible within ``visibility_tolerance`` cells
-        of its cell's nearest front-facing point.
-        """
-        H = len(X)
-        spacing = model.spacing
-        facing = (np.matmul(model.normals, np.swapaxes(R, 1, 2)) * X).sum(-1) < 0
-        cell = self.config.visibility_cell * spacing * s  # (H,) metres
-        z = np.maximum(X[..., 2], 1e-3)
-        cs = (cell / np.median(z, axis=1))[:, None]  # in normalised image units
-        u = X[..., 0] / z
-        v = X[..., 1] / z
-        iu = np.minimum(np.floor((u - u.min(axis=1, keepdims=True)) / cs).astype(np.int64), 255)
-        iv = np.minimum(np.floor((v - v.min(axis=1, keepdims=True)) / cs).astype(np.int64), 255)
-        gu, gv = int(iu.max()) + 1, int(iv.max()) + 1
-        key = (np.arange(H)[:, None] * gv + iv) * gu + iu
-        zmin = np.full(H * gu * gv, np.inf)
-        np.minimum.at(zmin, key[facing], z[facing])
-        return facing & (z <= zmin[key] + self.config.visibility_tolerance * cell[:, None])
-
-    @staticmethod
-    def _touches_border(P: np.ndarray, ctx: DepthContext, margin: float = 3.0) -> bool:
-        """Whether the cloud reaches the image border (the object may continue out of view)."""
-        h, w = ctx.depth.shape
-        z = np.maximum(P[:, 2], 1e-3)
-        u = P[:, 0] / z * ctx.K[0, 0] + ctx.K[0, 2]
-        v = P[:, 1] / z * ctx.K[1, 1] + ctx.K[1, 2]
-        return bool(u.min() < margin or v.min() < margin or u.max() > w - 1 - margin or v.max() > h - 1 - margin)
-
-    def _occluded(self, X: np.ndarray, ctx: DepthContext | None) -> np.ndarray:
-        """(H, N) bool: points that cannot be judged (outside the image, no return) or that lie
-        behind a nearer observed surface."""
-        if ctx is None:
-            return np.zeros(X.shape[:2], dtype=bool)
-        z = np.maximum(X[..., 2], 1e-3)
-        h, w = ctx.depth.shape
-        col = np.rint(X[..., 0] / z * ctx.K[0, 0] + ctx.K[0, 2]).astype(np.int64)
-        row = np.rint(X[..., 1] / z * ctx.K[1, 1] + ctx.K[1, 2]).astype(np.int64)
-        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        d = ctx.depth[np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)]
-        return ~inside | (d <= 0) | (d < z - self.config.occlusion_margin)
 
     def _cloud_to_prior(self, cloud: _Cloud, model: _PriorModel, R, s, t, visible=None):
         """Nearest prior point of every cloud point under each hypothesis.
@@ -694,7 +357,7 @@ class IcpEstimator(PerViewEstimator):
         idx = idx[..., 0]
         # Offsets in metres, camera frame: s R (y - q) = p - (s R q + t).
         e = s[:, None, None] * np.matmul(Y - model.points[idx], np.swapaxes(R, 1, 2))
-        d, excess = _surface_distance(e, cloud.normals[None], (model.spacing * s)[:, None])
+        d, excess = surface_distance(e, cloud.normals[None], (model.spacing * s)[:, None])
         return idx, d, excess
 
     def _evaluate(self, cloud: _Cloud, model: _PriorModel, R, s, t, ctx):
@@ -710,10 +373,10 @@ class IcpEstimator(PerViewEstimator):
         X = self._transform(model, R, s, t)
         vis = self._visible(X, s, model, R)
         c2p_idx, c2p_dist, c2p_excess = self._cloud_to_prior(cloud, model, R, s, t, vis)
-        charged = vis & ~self._occluded(X, ctx)
+        charged = vis & ~occluded_points(X, ctx, cfg.occlusion_margin)
         _, pidx = cloud.tree.query(X.reshape(-1, 3), k=1, workers=cfg.workers)
         pidx = pidx.reshape(H, -1)
-        pd, p_excess = _surface_distance(X - cloud.points[pidx], cloud.normals[pidx], cloud.spacing)
+        pd, p_excess = surface_distance(X - cloud.points[pidx], cloud.normals[pidx], cloud.spacing)
         trunc = cfg.score_truncation * s[:, None]
         # Truncated means, not trimmed ones: a small distinctive part (a mug handle) must count.
         c2p_cost = np.minimum(c2p_dist, trunc).mean(axis=1)
@@ -729,7 +392,7 @@ class IcpEstimator(PerViewEstimator):
         exceeds the spacing, which also get point-to-point residuals."""
         x = s[:, None, None] * np.matmul(model.points[src_idx], np.swapaxes(R, 1, 2)) + t[:, None, :]
         w_point = w * self.config.point_weight * np.where(beyond, 1.0, 0.05)
-        dR, f, c, dt = _plane_step(x, dst, normals, w, w_point)
+        dR, f, c, dt = plane_step(x, dst, normals, w, w_point)
         s_new = np.clip(s * f, *s_bounds)
         t_new = (s_new / s)[:, None] * np.einsum("hij,hj->hi", dR, t - c) + c + dt
         return np.matmul(dR, R), s_new, t_new
@@ -741,9 +404,9 @@ class IcpEstimator(PerViewEstimator):
         nrm = np.broadcast_to(cloud.normals, dst.shape)
         for _ in range(iterations):
             idx, dist, excess = self._cloud_to_prior(cloud, model, R, s, t)
-            w = _trim_weights(dist, np.ones_like(dist, bool), self.config.trim_fraction)
+            w = trim_weights(dist, np.ones_like(dist, bool), self.config.trim_fraction)
             R_new, s_new, t_new = self._step(model, idx, dst, nrm, w, excess > 0, R, s, t, s_bounds)
-            done = _converged(R, s, t, R_new, s_new, t_new)
+            done = converged(R, s, t, R_new, s_new, t_new)
             R, s, t = R_new, s_new, t_new
             if done:
                 break
@@ -758,11 +421,11 @@ class IcpEstimator(PerViewEstimator):
         nrm_c = np.broadcast_to(cloud.normals, (H, M, 3))
         for _ in range(iterations):
             ev = self._evaluate(cloud, model, R, s, t, ctx)
-            w_c = _trim_weights(ev["c2p_dist"], np.ones((H, M), bool), cfg.trim_fraction)
+            w_c = trim_weights(ev["c2p_dist"], np.ones((H, M), bool), cfg.trim_fraction)
             w_c = w_c / np.maximum(w_c.sum(axis=1, keepdims=True), 1)
             if cfg.visibility_weight > 0:
                 valid = ev["charged"] & (ev["p2c_dist"] < cfg.truncation * s[:, None])
-                w_p = _trim_weights(ev["p2c_dist"], valid, cfg.trim_fraction)
+                w_p = trim_weights(ev["p2c_dist"], valid, cfg.trim_fraction)
                 w_p = cfg.visibility_weight * w_p / np.maximum(w_p.sum(axis=1, keepdims=True), 1)
                 src = np.concatenate([ev["c2p_idx"], all_prior], 1)
                 dst = np.concatenate([dst_c, cloud.points[ev["p2c_idx"]]], 1)
@@ -772,7 +435,7 @@ class IcpEstimator(PerViewEstimator):
             else:
                 src, dst, nrm, w, beyond = ev["c2p_idx"], dst_c, nrm_c, w_c, ev["c2p_excess"] > 0
             R_new, s_new, t_new = self._step(model, src, dst, nrm, w, beyond, R, s, t, s_bounds)
-            done = _converged(R, s, t, R_new, s_new, t_new)
+            done = converged(R, s, t, R_new, s_new, t_new)
             R, s, t = R_new, s_new, t_new
             if done:
                 break
@@ -794,14 +457,14 @@ class IcpEstimator(PerViewEstimator):
         P = P[keep]
         if len(P) < 3:
             raise ValueError(f"a partial cloud needs at least 3 distinct finite points, got {len(P)}")
-        N = _cloud_normals(P, None if N is None else N[keep])
+        N = cloud_normals(P, None if N is None else N[keep])
         if cfg.denoise_neighbours:
-            P = _denoise_along_rays(P, N, cfg.denoise_neighbours)
+            P = denoise_along_rays(P, N, cfg.denoise_neighbours)
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"register: rng must be a numpy Generator, got {type(rng).__name__}")
-        extent = _robust_extent(P)
+        extent = robust_extent(P)
         upper = cfg.scale_bounds[1]
-        if ctx is not None and self._touches_border(P, ctx):
+        if ctx is not None and touches_border(P, ctx):
             upper = max(upper, cfg.truncated_scale_bound)
         s_bounds = (cfg.scale_bounds[0] * extent, upper * extent)
         centroid = P.mean(axis=0)
@@ -824,7 +487,7 @@ class IcpEstimator(PerViewEstimator):
         E = np.concatenate([model.symmetries, self._box])
         if cfg.expand_best > 0 and len(E):
             tau = np.concatenate([model.symmetry_offsets, np.zeros((len(self._box), 3))])
-            seeds = _distinct(np.argsort(cost, kind="stable"), R, t, s, cfg.expand_best, symmetric)
+            seeds = distinct_hypotheses(np.argsort(cost, kind="stable"), R, t, s, cfg.expand_best, symmetric)
             # p = s R (E q + tau) + t: rotation R E, translation t + s R tau.
             Rx = np.matmul(R[seeds][:, None], E[None]).reshape(-1, 3, 3)
             sx = np.repeat(s[seeds], len(E))
@@ -834,7 +497,7 @@ class IcpEstimator(PerViewEstimator):
             R, s, t = np.concatenate([R, Rx]), np.concatenate([s, sx]), np.concatenate([t, tx])
             cost = np.concatenate([cost, cx])
 
-        best = _distinct(np.argsort(cost, kind="stable"), R, t, s, cfg.top_k, symmetric)
+        best = distinct_hypotheses(np.argsort(cost, kind="stable"), R, t, s, cfg.top_k, symmetric)
         R, s, t = R[best], s[best], t[best]
         # Successive halving: a third of the iterations for all, the rest for the better half.
         warmup = cfg.iterations // 3 if len(best) > 2 else 0
