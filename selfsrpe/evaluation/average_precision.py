@@ -5,7 +5,7 @@ Reproduces, with our data structures, hughw19/NOCS_CVPR2019 ``utils.py`` ``compu
 ``compute_ap_from_matches_scores``) as run by SPD (mentian/object-deformnet ``evaluate.py``:
 ``compute_mAP(..., iou_pose_thres=0.1, use_matches_for_pose=True)``, "to be consistent with NOCS").
 The one deliberate difference: the 3D IoU is the exact IoU of the oriented boxes
-(:func:`selfsrpe.evaluation.metrics.iou_3d`); the legacy NOCS IoU is reported beside it, labelled.
+(:func:`selfsrpe.evaluation.box_iou.iou_3d`); the legacy NOCS IoU is reported beside it, labelled.
 
 Protocol, per image (view) and per category:
 
@@ -45,14 +45,10 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from simgen import CATEGORIES
-from selfsrpe.evaluation.metrics import (
-    SYMMETRY_ROTATIONS,
-    BoxArrays,
-    iou_3d_legacy_nocs_pairs,
-    iou_3d_pairs,
-    rotation_errors_deg,
-    translation_errors_cm,
-)
+from selfsrpe.evaluation.box_iou import SYMMETRY_ROTATIONS, iou_3d_pairs
+from selfsrpe.evaluation.boxes import BoxArrays
+from selfsrpe.evaluation.errors import rotation_errors_deg, translation_errors_cm
+from selfsrpe.evaluation.legacy_nocs_iou import iou_3d_legacy_nocs_pairs
 
 NOCS_CATEGORIES = CATEGORIES  # the six NOCS categories, defined once in simgen
 

@@ -23,7 +23,7 @@ from tqdm import tqdm
 from selfsrpe.evaluation import average_precision as ap
 from selfsrpe.evaluation.figures import draw_scene_overlay, plot_ap_curves
 from selfsrpe.evaluation.provenance import estimator_record, manifest_sha256, software_versions
-from selfsrpe.evaluation.metrics import chamfer_distance, relative_scale_error, rotation_error_deg, translation_error_cm
+from selfsrpe.evaluation.errors import chamfer_distance, relative_scale_error, rotation_error_deg, translation_error_cm
 from selfsrpe.evaluation.report import headline_markdown
 from simgen.dataset.ground_truth_reader import GroundTruthReader
 from simgen.dataset.observation_reader import ObservationReader

@@ -10,20 +10,11 @@ from selfsrpe.estimators.base import InstanceEstimate
 from selfsrpe.evaluation import average_precision as ap
 from selfsrpe.evaluation.average_precision import GroundTruthBox, PredictedBox, evaluate
 from selfsrpe.geometry.transforms import rotation_about_y
-from selfsrpe.evaluation.metrics import (
-    box_corners,
-    chamfer_distance,
-    iou_3d,
-    iou_3d_legacy_nocs,
-    iou_3d_legacy_nocs_matrix,
-    iou_3d_matrix,
-    iou_3d_pairs,
-    oriented_box_intersection_volumes,
-    oriented_box_iou,
-    relative_scale_error,
-    rotation_error_deg,
-    translation_error_cm,
-)
+from selfsrpe.evaluation.box_iou import (iou_3d, iou_3d_matrix, iou_3d_pairs, oriented_box_intersection_volumes,
+                                         oriented_box_iou)
+from selfsrpe.evaluation.boxes import box_corners
+from selfsrpe.evaluation.errors import chamfer_distance, relative_scale_error, rotation_error_deg, translation_error_cm
+from selfsrpe.evaluation.legacy_nocs_iou import iou_3d_legacy_nocs, iou_3d_legacy_nocs_matrix
 from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.dataset.ground_truth_reader import InstanceGroundTruth
 

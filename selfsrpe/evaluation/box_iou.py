@@ -1,129 +1,24 @@
-"""Per-instance metrics of category-level pose, size and shape (NOCS / SPD conventions).
+"""The exact 3D IoU of oriented boxes, as reported (NOCS's protocol with its bug corrected).
 
-Pure functions, no file I/O. Frames and units (DESIGN.md):
-
-- A pose maps the NOCS frame into the camera frame, ``p_cam = s * R @ p_nocs + t``: ``R`` (3, 3)
-  rotation, ``t`` (3,) metres, ``s`` the bounding-box diagonal in metres.
-- ``size`` is the (3,) NOCS-frame box extents (norm 1); the metric box has extents ``s * size``,
-  is centred at ``t`` and oriented by ``R``.
-- Symmetry about the NOCS y axis (bottle, bowl, can; a mug whose handle is not visible) is a flag
-  that the caller takes from the ground truth (``InstanceGroundTruth.symmetric_about_y``).
-
-Reference code checked (hughw19/NOCS_CVPR2019 ``utils.py`` and its port mentian/object-deformnet
-``lib/utils.py``, the SPD evaluation):
-
-- ``compute_RT_degree_cm_symmetry`` / ``compute_RT_errors``: rotation error
-  ``arccos((tr(R1 R2^T) - 1) / 2)``; for y-symmetric objects ``arccos(y1 . y2)`` with ``yi = Ri @ e_y``;
-  translation error ``||T1 - T2|| * 100`` (cm). SPD clips the cosine to [-1, 1]. Here the same
-  angles are computed with ``atan2(sin, cos)``, which equals the arccos value up to round-off but
-  stays exact near 0° (a perfect estimate gives 0, not 1e-6°).
-- ``compute_3d_iou_new`` / ``compute_3d_IoU``: the *legacy* IoU (see :func:`iou_3d_legacy_nocs`). The
-  IoU reported here is instead the exact IoU of the two oriented boxes (:func:`iou_3d`): the volume
-  of their convex intersection by the divergence theorem over its clipped boundary segments,
-  vectorised over all pairs of a data set (:func:`iou_3d_pairs`), with NOCS's symmetric-class search
-  over turns of the prediction about its own y axis on a 5° grid.
-- ``lib/nn_distance`` + ``ChamferLoss`` (SPD): squared nearest-neighbour distances, mean per
-  direction, the two directions summed (see :func:`chamfer_distance`).
+NOCS ``compute_3d_iou_new`` / SPD ``compute_3d_IoU`` compute a wrong IoU (see
+``selfsrpe.evaluation.legacy_nocs_iou``). Here the IoU is the exact IoU of the two oriented
+boxes (:func:`iou_3d`): the volume of their convex intersection by the divergence theorem over
+its clipped boundary segments, vectorised over all pairs of a data set (:func:`iou_3d_pairs`),
+with NOCS's symmetric-class search over turns of the prediction about its own y axis on a 5°
+grid. Boxes are metric, camera frame (``selfsrpe.evaluation.boxes``).
 """
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Protocol
-
 import numpy as np
-from scipy.spatial import cKDTree
 
-from selfsrpe.geometry.transforms import rotation_about_y, rotation_angle
-
-#: Corner signs in the order of NOCS ``get_3d_bbox``: (+,+,+), (+,+,-), (-,+,+), (-,+,-), (+,-,+),
-#: (+,-,-), (-,-,+), (-,-,-). The legacy IoU depends on this order (it compares corners by index).
-NOCS_CORNER_SIGNS = np.array(
-    [[1, 1, 1], [1, 1, -1], [-1, 1, 1], [-1, 1, -1], [1, -1, 1], [1, -1, -1], [-1, -1, 1], [-1, -1, -1]], dtype=float)
+from selfsrpe.evaluation.boxes import BoxPose, all_pairs, as_box_arrays
+from selfsrpe.geometry.transforms import rotation_about_y
 
 #: Angles of the symmetric-class search of the correct IoU: the predicted box is turned about its
 #: own y axis by k * 180° / n, k = 0..n-1 (5° steps for n = 36). A box is unchanged by a half turn
 #: about its own axis, so this half-turn grid equals a 2n-step grid over the full turn.
 SYMMETRY_ROTATIONS = 36
-
-#: Rotations of the legacy NOCS symmetric loop: 2*pi*i/20, i = 0..19 (``compute_3d_iou_new``).
-LEGACY_NOCS_ROTATIONS = 20
-
-
-class BoxPose(Protocol):
-    """Anything with a pose and a size: ``InstanceEstimate``, ``InstanceGroundTruth``, ..."""
-
-    rotation: np.ndarray  # (3, 3) NOCS -> camera
-    translation: np.ndarray  # (3,) metres, camera frame
-    scale: float  # bounding-box diagonal, metres
-    size: np.ndarray  # (3,) NOCS extents
-
-
-# ---------------------------------------------------------------------------------------------
-# Pose errors
-# ---------------------------------------------------------------------------------------------
-
-def rotation_errors_deg(R_pred: np.ndarray, R_gt: np.ndarray, symmetric_about_y) -> np.ndarray:
-    """Pairwise rotation errors in degrees, in [0, 180].
-
-    Args:
-        R_pred: (P, 3, 3) predicted NOCS -> camera rotations.
-        R_gt: (G, 3, 3) ground-truth rotations.
-        symmetric_about_y: (G,) bool (or a scalar bool for all): when set for ground truth j, the
-            error is the angle between the rotated y axes ``R_pred @ e_y`` and ``R_gt @ e_y`` (NOCS:
-            arccos of y_pred . y_gt), otherwise the geodesic angle of ``R_pred @ R_gt^T``.
-
-    Returns:
-        (P, G) float64 degrees.
-    """
-    Rp = np.asarray(R_pred, dtype=np.float64).reshape(-1, 3, 3)
-    Rg = np.asarray(R_gt, dtype=np.float64).reshape(-1, 3, 3)
-    sym = np.broadcast_to(np.asarray(symmetric_about_y, dtype=bool), (len(Rg),))
-    # Geodesic angle of D = Rp Rg^T: cos = (tr D - 1) / 2, sin = |vee(D - D^T)| / 2.
-    D = np.einsum("pik,gjk->pgij", Rp, Rg)
-    geodesic = rotation_angle(D)
-    # Angle between the y axes (columns 1), normalised as in NOCS.
-    yp = Rp[:, :, 1] / np.linalg.norm(Rp[:, :, 1], axis=-1, keepdims=True)
-    yg = Rg[:, :, 1] / np.linalg.norm(Rg[:, :, 1], axis=-1, keepdims=True)
-    cos_y = yp @ yg.T
-    sin_y = np.linalg.norm(np.cross(yp[:, None, :], yg[None, :, :]), axis=-1)
-    axis_angle = np.arctan2(sin_y, cos_y)
-    return np.degrees(np.where(sym[None, :], axis_angle, geodesic))
-
-
-def rotation_error_deg(R_pred: np.ndarray, R_gt: np.ndarray, symmetric_about_y: bool) -> float:
-    """Rotation error in degrees between two (3, 3) rotations; see :func:`rotation_errors_deg`."""
-    return float(rotation_errors_deg(R_pred, R_gt, bool(symmetric_about_y))[0, 0])
-
-
-def translation_errors_cm(t_pred: np.ndarray, t_gt: np.ndarray) -> np.ndarray:
-    """(P, G) pairwise Euclidean distances in centimetres between (P, 3) and (G, 3) metre positions."""
-    tp = np.asarray(t_pred, dtype=np.float64).reshape(-1, 3)
-    tg = np.asarray(t_gt, dtype=np.float64).reshape(-1, 3)
-    return 100.0 * np.linalg.norm(tp[:, None, :] - tg[None, :, :], axis=-1)
-
-
-def translation_error_cm(t_pred: np.ndarray, t_gt: np.ndarray) -> float:
-    """Euclidean distance in centimetres between two (3,) positions given in metres."""
-    return float(translation_errors_cm(t_pred, t_gt)[0, 0])
-
-
-def relative_scale_error(s_pred: float, s_gt: float) -> float:
-    """|s_pred - s_gt| / s_gt for bounding-box diagonals (dimensionless; as SPD's compute_sRT_errors)."""
-    return float(abs(float(s_pred) - float(s_gt)) / float(s_gt))
-
-
-# ---------------------------------------------------------------------------------------------
-# Boxes
-# ---------------------------------------------------------------------------------------------
-
-def box_corners(scale: float, size: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(8, 3) camera-frame corners (metres) of the metric box ``scale * size`` posed by (R, t).
-
-    Corner order is NOCS ``get_3d_bbox`` (:data:`NOCS_CORNER_SIGNS`).
-    """
-    local = NOCS_CORNER_SIGNS * (float(scale) * np.asarray(size, dtype=np.float64).reshape(3) / 2.0)
-    return local @ np.asarray(R, dtype=np.float64).reshape(3, 3).T + np.asarray(t, dtype=np.float64).reshape(3)
 
 
 def _as_batch(x, shape: tuple[int, ...]) -> np.ndarray:
@@ -414,48 +309,6 @@ def _symmetry_turn_counts(extents: np.ndarray, n_rotations: int) -> np.ndarray:
     return np.where(square, quarter, n_rotations)
 
 
-@dataclasses.dataclass(frozen=True)
-class BoxArrays:
-    """A stack of N poses with sizes (camera frame): what the vectorised IoUs take.
-
-    Attributes:
-        scale: (N,) bounding-box diagonals, metres. size: (N, 3) NOCS extents.
-        rotation: (N, 3, 3) NOCS -> camera. translation: (N, 3) metres.
-    """
-
-    scale: np.ndarray
-    size: np.ndarray
-    rotation: np.ndarray
-    translation: np.ndarray
-
-    @classmethod
-    def stack(cls, boxes) -> "BoxArrays":
-        """From a sequence of :class:`BoxPose` (e.g. ``InstanceEstimate``, ``InstanceGroundTruth``)."""
-        boxes = list(boxes)
-
-        def stacked(name: str, shape: tuple[int, ...]) -> np.ndarray:
-            rows = [np.asarray(getattr(b, name), dtype=np.float64).reshape(shape) for b in boxes]
-            return np.array(rows).reshape((-1,) + shape)
-
-        return cls(stacked("scale", ()), stacked("size", (3,)), stacked("rotation", (3, 3)),
-                   stacked("translation", (3,)))
-
-    @property
-    def extents(self) -> np.ndarray:
-        """(N, 3) metric box extents ``scale * size``, metres."""
-        return self.scale[:, None] * self.size
-
-    def __len__(self) -> int:
-        return len(self.scale)
-
-    def take(self, index) -> "BoxArrays":
-        return BoxArrays(self.scale[index], self.size[index], self.rotation[index], self.translation[index])
-
-
-def _as_box_arrays(boxes) -> BoxArrays:
-    return boxes if isinstance(boxes, BoxArrays) else BoxArrays.stack(boxes)
-
-
 def iou_3d_pairs(preds, gts, symmetric_about_y, n_rotations: int = SYMMETRY_ROTATIONS) -> np.ndarray:
     """(N,) exact 3D IoUs of N aligned (prediction, ground truth) pairs of **oriented** metric boxes.
 
@@ -470,7 +323,7 @@ def iou_3d_pairs(preds, gts, symmetric_about_y, n_rotations: int = SYMMETRY_ROTA
 
     All pairs (and all their turns) go through one vectorised computation: pass a whole data set.
     """
-    p, g = _as_box_arrays(preds), _as_box_arrays(gts)
+    p, g = as_box_arrays(preds), as_box_arrays(gts)
     if len(p) != len(g):
         raise ValueError(f"iou_3d_pairs needs as many predictions as ground truths, got {len(p)} and {len(g)}")
     out = np.zeros(len(p))
@@ -492,16 +345,11 @@ def iou_3d_pairs(preds, gts, symmetric_about_y, n_rotations: int = SYMMETRY_ROTA
     return out
 
 
-def _all_pairs(P: int, G: int) -> tuple[np.ndarray, np.ndarray]:
-    i, j = np.meshgrid(np.arange(P), np.arange(G), indexing="ij")
-    return i.ravel(), j.ravel()
-
-
 def iou_3d_matrix(preds, gts, symmetric_about_y, n_rotations: int = SYMMETRY_ROTATIONS) -> np.ndarray:
     """(P, G) exact 3D IoUs of every prediction against every ground truth; ``symmetric_about_y``
     is (G,) or one bool. See :func:`iou_3d_pairs`."""
-    p, g = _as_box_arrays(preds), _as_box_arrays(gts)
-    i, j = _all_pairs(len(p), len(g))
+    p, g = as_box_arrays(preds), as_box_arrays(gts)
+    i, j = all_pairs(len(p), len(g))
     sym = np.broadcast_to(np.asarray(symmetric_about_y, dtype=bool), (len(g),))
     return iou_3d_pairs(p.take(i), g.take(j), sym[j], n_rotations).reshape(len(p), len(g))
 
@@ -515,105 +363,3 @@ def iou_3d(pred: BoxPose, gt: BoxPose, symmetric_about_y: bool, n_rotations: int
     does with 20 full-turn steps. See :func:`iou_3d_pairs`.
     """
     return float(iou_3d_pairs([pred], [gt], bool(symmetric_about_y), n_rotations)[0])
-
-
-# ---------------------------------------------------------------------------------------------
-# Legacy NOCS IoU (for comparison with published tables only)
-# ---------------------------------------------------------------------------------------------
-
-def _legacy_nocs_asymmetric_ious(corners_1: np.ndarray, corners_2: np.ndarray) -> np.ndarray:
-    """NOCS ``asymmetric_3d_iou`` on (..., 3, 8) corner arrays, bug included; returns (...).
-
-    ``np.amax(bbox, axis=0)`` on a (3, 8) array reduces over x, y, z, giving one number per
-    *corner*; the "box" is then the 8-dimensional interval [min_k, max_k] over corners k:
-    ``inter = prod(min(max1, max2) - max(min1, min2))`` (0 if any factor < 0),
-    ``union = prod(max1 - min1) + prod(max2 - min2) - inter``.
-    """
-    max_1, min_1 = corners_1.max(axis=-2), corners_1.min(axis=-2)
-    max_2, min_2 = corners_2.max(axis=-2), corners_2.min(axis=-2)
-    overlap = np.minimum(max_1, max_2) - np.maximum(min_1, min_2)
-    inter = np.where(overlap.min(axis=-1) < 0, 0.0, np.prod(overlap, axis=-1))
-    union = np.prod(max_1 - min_1, axis=-1) + np.prod(max_2 - min_2, axis=-1) - inter
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # NOCS would divide by zero (nan) on a zero union; that needs a corner with x = y = z.
-        return np.where(union > 0, inter / union, 0.0)
-
-
-def iou_3d_legacy_nocs_pairs(preds, gts, symmetric_about_y, n_rotations: int = LEGACY_NOCS_ROTATIONS) -> np.ndarray:
-    """(N,) LEGACY NOCS 3D IoUs of N aligned pairs; see :func:`iou_3d_legacy_nocs`. Arguments as
-    :func:`iou_3d_pairs`."""
-    p, g = _as_box_arrays(preds), _as_box_arrays(gts)
-    if len(p) != len(g):
-        raise ValueError(f"iou_3d_legacy_nocs_pairs needs as many predictions as ground truths, "
-                         f"got {len(p)} and {len(g)}")
-    sym = np.broadcast_to(np.asarray(symmetric_about_y, dtype=bool), (len(p),))
-    turns = rotation_about_y(2 * np.pi * np.arange(n_rotations) / float(n_rotations))  # i = 0 first
-    out = np.zeros(len(p))
-    for start in range(0, len(p), 4096):
-        k = slice(start, start + 4096)
-        local_p = NOCS_CORNER_SIGNS[None] * p.size[k, None, :] / 2  # (n, 8, 3): get_3d_bbox(scales)
-        local_g = NOCS_CORNER_SIGNS[None] * g.size[k, None, :] / 2
-        sR_p = p.scale[k, None, None, None] * np.matmul(p.rotation[k, None], turns[None])  # sRT_pred @ Ry
-        corners_p = np.einsum("pnij,pcj->pnic", sR_p, local_p) + p.translation[k, None, :, None]  # (n, T, 3, 8)
-        sR_g = g.scale[k, None, None] * g.rotation[k]
-        corners_g = np.einsum("pij,pcj->pic", sR_g, local_g) + g.translation[k, :, None]  # (n, 3, 8)
-        ious = _legacy_nocs_asymmetric_ious(corners_p, corners_g[:, None])  # (n, T)
-        out[k] = np.where(sym[k], np.maximum(0.0, ious.max(axis=1)), ious[:, 0])
-    return out
-
-
-def iou_3d_legacy_nocs_matrix(preds, gts, symmetric_about_y, n_rotations: int = LEGACY_NOCS_ROTATIONS) -> np.ndarray:
-    """(P, G) LEGACY NOCS 3D IoUs of every prediction against every ground truth."""
-    p, g = _as_box_arrays(preds), _as_box_arrays(gts)
-    i, j = _all_pairs(len(p), len(g))
-    sym = np.broadcast_to(np.asarray(symmetric_about_y, dtype=bool), (len(g),))
-    return iou_3d_legacy_nocs_pairs(p.take(i), g.take(j), sym[j], n_rotations).reshape(len(p), len(g))
-
-
-def iou_3d_legacy_nocs(pred: BoxPose, gt: BoxPose, symmetric_about_y: bool,
-                       n_rotations: int = LEGACY_NOCS_ROTATIONS) -> float:
-    """LEGACY NOCS 3D IoU — wrong by design; only for comparison with published tables.
-
-    Reproduces hughw19/NOCS_CVPR2019 ``utils.py`` ``compute_3d_iou_new`` (identical in SPD's
-    ``lib/utils.py`` ``compute_3d_IoU``), called there as ``(pred_RT, gt_RT, pred_scales, gt_scales)``:
-
-    - ``get_3d_bbox(scales)`` builds the (3, 8) corners at ``±scales/2`` in NOCS-corner order
-      (:data:`NOCS_CORNER_SIGNS`), ``scales`` being the NOCS-frame extents (our ``size``), and
-      ``transform_coordinates_3d`` applies the 4x4 ``sRT = [[s R, t], [0, 1]]``: the corners are
-      those of our metric box ``s * size``.
-    - ``asymmetric_3d_iou`` takes ``np.amax/np.amin(bbox, axis=0)`` — over x, y, z instead of over
-      corners — and multiplies the 8 per-corner ranges (:func:`_legacy_nocs_asymmetric_ious`). The
-      value depends on the absolute camera-frame position; it is not a box IoU.
-    - Symmetric ground truth (bottle, bowl, can; mug with handle not visible): ``max_iou = 0``, then
-      for i = 0..n-1, n = 20, ``max_iou = max(max_iou, asym(sRT_pred @ Ry(2 pi i / n), sRT_gt))`` —
-      the predicted box turned about its own y axis.
-    """
-    return float(iou_3d_legacy_nocs_pairs([pred], [gt], bool(symmetric_about_y), n_rotations)[0])
-
-
-# ---------------------------------------------------------------------------------------------
-# Shape
-# ---------------------------------------------------------------------------------------------
-
-def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Chamfer distance between two canonical point sets, SPD convention.
-
-    ``mean_i min_j |a_i - b_j|² + mean_j min_i |a_i - b_j|²``: *squared* nearest-neighbour
-    distances, averaged within each direction, the two directions summed (SPD ``ChamferLoss``
-    with ``nn_distance``, which returns squared distances, and ``backward_weight = 1``).
-
-    Args:
-        a: (N, 3) points in the NOCS frame (normalised units: bounding-box diagonal 1).
-        b: (M, 3) points in the NOCS frame.
-
-    Returns:
-        The distance in squared NOCS-normalised units; shape tables report it × 10³ (i.e. in
-        units of 10⁻³).
-    """
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
-    if len(a) == 0 or len(b) == 0:
-        raise ValueError(f"chamfer_distance needs non-empty point sets, got {len(a)} and {len(b)} points")
-    d_ab, _ = cKDTree(b).query(a)
-    d_ba, _ = cKDTree(a).query(b)
-    return float(np.mean(d_ab ** 2) + np.mean(d_ba ** 2))
