@@ -22,10 +22,10 @@ import torch
 
 from simgen.config import as_plain_dict
 from simgen.dataset.observation_reader import ViewObservation
+from selfsrpe.data.batching import view_batch
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.model.checkpoint import load_checkpoint
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
-from selfsrpe.data.batching import view_batch
 from selfsrpe.model.network import SelfSRPE
 from selfsrpe.randomness import item_generators, item_seed_sequence
 
