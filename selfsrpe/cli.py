@@ -36,8 +36,7 @@ def _model(args) -> int:
 
         model, _ = load_checkpoint(resolve_checkpoint(args.checkpoint))
     else:
-        torch.manual_seed(args.seed)
-        model = SelfSRPE(load_model_config(args.config) if args.config else ModelConfig())
+        model = SelfSRPE.initialised(load_model_config(args.config) if args.config else ModelConfig(), args.seed)
         if args.refine:
             model.start_refinement()
     model.eval()

@@ -94,6 +94,18 @@ class SelfSRPE(nn.Module):
         self.refined: RefinedDenoiser | None = None
         self.schedule = VarianceSchedule(config.diffusion)
 
+    @classmethod
+    def initialised(cls, config: ModelConfig, seed: int) -> "SelfSRPE":
+        """A new network whose initial weights follow from ``seed`` alone.
+
+        ``torch.nn`` layers draw their initial weights from torch's global generator; here they
+        are drawn on a forked one seeded with ``seed``, so the weights are reproducible and the
+        caller's global random state is left as it was.
+        """
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            return cls(config)
+
     @property
     def phase(self) -> str:
         return "pretrain" if self.refined is None else "refine"

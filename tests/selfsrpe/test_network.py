@@ -302,3 +302,11 @@ def test_selection_counts_each_observed_point_once():
     posed = pose_shapes(scored, est.rotation[1:2, None], est.translation[1:2, None], est.scale[1:2, None])
     expected = chamfer_squared(posed, batch.points[1:2, :3])[0, 0]
     assert torch.allclose(est.selection.distance[1], expected, rtol=1e-5)
+
+
+def test_initial_weights_follow_the_seed_and_leave_the_global_generator_alone():
+    state = torch.random.get_rng_state()
+    a, b, c = (SelfSRPE.initialised(TINY, seed).state_dict() for seed in (3, 3, 4))
+    assert torch.equal(torch.random.get_rng_state(), state), "initialisation moved torch's global generator"
+    assert all(torch.equal(a[k], b[k]) for k in a), "same seed, different initial weights"
+    assert any(not torch.equal(a[k], c[k]) for k in a if a[k].is_floating_point()), "the seed is ignored"
