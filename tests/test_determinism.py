@@ -63,8 +63,9 @@ def test_dataset_is_identical_across_workers_order_subsets_and_cache(tmp_path):
     shutil.copytree(tmp_path / "one", tmp_path / "resumed")
     for i in (6, 2, 5):
         layout.observation_path(tmp_path / "resumed", i).unlink()
-    generate_dataset(recipe, tmp_path / "resumed", num_scenes=n, seed=SEED, workers=1, cache_dir=cold,
-                     progress=False, resume=True)
+    with pytest.warns(UserWarning, match="writing scene_00000[256] again"):
+        generate_dataset(recipe, tmp_path / "resumed", num_scenes=n, seed=SEED, workers=1, cache_dir=cold,
+                         progress=False, resume=True)
     assert _file_hashes(tmp_path / "resumed", n) == reference
     # A subset: the first three scenes of a smaller dataset are those of the larger one.
     generate_dataset(recipe, tmp_path / "few", num_scenes=3, seed=SEED, workers=1, cache_dir=tmp_path / "cold2",
