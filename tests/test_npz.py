@@ -18,3 +18,20 @@ def test_object_arrays_refused_and_nothing_left_behind(tmp_path):
     with pytest.raises(TypeError, match="dtype object"):
         write_npz(tmp_path / "bad.npz", {"x": np.array([{"a": 1}], dtype=object)})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_corrupt_file_is_named_not_a_zlib_traceback(tmp_path):
+    from simgen.dataset.npz import CorruptFileError
+
+    path = tmp_path / "x.npz"
+    write_npz(path, {"depth": np.random.default_rng(0).random((200, 200), dtype=np.float32)})
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CorruptFileError, match="x.npz: corrupt"):
+        read_npz(path)
+    path.write_bytes(bytes(raw[: len(raw) // 3]))
+    with pytest.raises(CorruptFileError, match="x.npz: corrupt"):
+        read_npz(path)
+    with pytest.raises(FileNotFoundError):
+        read_npz(tmp_path / "missing.npz")

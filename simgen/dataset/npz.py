@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import os
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,20 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: int = 1) -> N
             tmp.unlink()
 
 
+class CorruptFileError(ValueError):
+    """An ``.npz`` that exists but cannot be read back (truncated or altered bytes)."""
+
+
 def read_npz(path: Path) -> dict[str, np.ndarray]:
-    """All members of an ``.npz`` as a dict (pickle disabled)."""
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    """All members of an ``.npz`` as a dict (pickle disabled).
+
+    Raises ``CorruptFileError`` naming the file when its bytes do not decode.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, OSError) as exc:
+        if isinstance(exc, FileNotFoundError):
+            raise
+        raise CorruptFileError(f"{path}: corrupt or truncated file ({type(exc).__name__}: {exc}); "
+                               f"`simgen verify` on the dataset lists every damaged file") from exc
