@@ -12,18 +12,7 @@ import torch
 
 import selfsrpe
 from simgen.dataset import layout
-from simgen.dataset.manifest import software_versions as simgen_software_versions
-
-
-def _selfsrpe_source_digest() -> str:
-    """sha256 (first 16 hex digits) of selfsrpe's own source files (the version number does not
-    change with every edit, the code does)."""
-    root = Path(selfsrpe.__file__).resolve().parent
-    h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()[:16]
+from simgen.dataset.manifest import software_versions as simgen_software_versions, source_digest
 
 
 def software_versions() -> dict[str, str]:
@@ -31,7 +20,7 @@ def software_versions() -> dict[str, str]:
     plus ``torch`` and ``selfsrpe-source`` (a digest of selfsrpe's source files)."""
     versions = dict(simgen_software_versions())
     versions["torch"] = torch.__version__
-    versions["selfsrpe-source"] = _selfsrpe_source_digest()
+    versions["selfsrpe-source"] = source_digest(Path(selfsrpe.__file__).resolve().parent)
     return versions
 
 

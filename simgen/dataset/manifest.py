@@ -47,10 +47,9 @@ _PACKAGES = ("numpy", "scipy", "trimesh", "manifold3d", "pybullet", "pyrender", 
 SCENE_STATISTICS = ("objects", "observed_instance_views", "rejections")
 
 
-def _simgen_source_digest() -> str:
-    """sha256 (first 16 hex digits) of simgen's own source files: the project's version number
-    does not change with every edit, its code does."""
-    root = Path(__file__).resolve().parents[1]
+def source_digest(root: Path) -> str:
+    """sha256 (first 16 hex digits) of the ``*.py`` files under a package folder, names included:
+    the project's version number does not change with every edit, its code does."""
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         h.update(str(path.relative_to(root)).encode())
@@ -70,7 +69,7 @@ def software_versions() -> dict[str, str]:
             versions[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             versions[name] = "not installed"
-    versions["simgen-source"] = _simgen_source_digest()
+    versions["simgen-source"] = source_digest(Path(__file__).resolve().parents[1])
     return versions
 
 
