@@ -50,9 +50,10 @@ def stable_pixel_draw(priorities: np.ndarray, count: int) -> np.ndarray:
     (the draw "with replacement"). Adding or removing one pixel changes at most one index of a
     draw without repetition.
     """
+    if len(priorities) > count:  # the count lowest in O(n), then only those sorted
+        lowest = np.argpartition(priorities, count - 1)[:count]
+        return lowest[np.argsort(priorities[lowest], kind="stable")]
     order = np.argsort(priorities, kind="stable")
-    if len(order) >= count:
-        return order[:count]
     return order[np.arange(count) % len(order)]
 
 
