@@ -142,8 +142,14 @@ def _intersection_volumes(half_a, R_ab, t_ab, half_b) -> np.ndarray:
     coincident faces come out right.
 
     Coincident planes (apart by at most 1e-8 of the larger half extent over B), as for identical or
-    touching boxes: they do not clip segments lying on them, lines need two distinct planes, and a
-    face of B on a face plane of A with the same outward normal is left to A's face (counted once).
+    touching boxes. With the same outward normal (identical boxes, flush faces) they do not clip
+    segments lying on them, lines need two distinct planes, and a face of B on a face plane of A is
+    left to A's face (counted once). With opposite outward normals (boxes in face, edge or vertex
+    contact) A ∩ B lies in the slab between the two planes, at most that tolerance thick: the
+    intersection is flat, has no interior for the segments to bound, and its volume is 0 (at most
+    tolerance x face area off, as for the same-normal case), whichever box comes first. (Crediting
+    the flat boundary to the faces around it instead gave a volume to touching boxes, and a
+    different one with the boxes swapped.)
     Treating nearly coincident planes as one costs at most that 1e-8 relative; planes just beyond it
     make the clipping ill-conditioned by about 1e-16 / 1e-8; the two balance near 1e-7 relative
     volume error at worst (checked against scipy's HalfspaceIntersection).
@@ -160,7 +166,8 @@ def _intersection_volumes(half_a, R_ab, t_ab, half_b) -> np.ndarray:
             + np.abs(d_a[:, :, None] - d_b[:, None])) <= tol[:, None, None]
     opposite = (np.linalg.norm(n_a[:, :, None] + n_b[:, None], axis=-1) * reach
                 + np.abs(d_a[:, :, None] + d_b[:, None])) <= tol[:, None, None]
-    coincide = same | opposite  # (K, 6 of A, 6 of B)
+    thin = opposite.any(axis=(1, 2))  # (K,) A ∩ B within a tolerance-thin slab: volume 0
+    coincide = same  # (K, 6 of A, 6 of B)
     b_counted = ~same.any(axis=1)  # (K, 6): B's faces not left to a coincident face of A
     na, nb = np.moveaxis(n_a, -1, 0), np.moveaxis(n_b, -1, 0)  # (3, K, 6)
     weighted_a, weighted_b = na * d_a, nb * d_b  # d_F n_F, (3, K, 6)
@@ -214,7 +221,7 @@ def _intersection_volumes(half_a, R_ab, t_ab, half_b) -> np.ndarray:
     weight = (np.where(flat(on_a, 1), 1.0, 0.0) * flat(np.broadcast_to(weighted_a[:, :, :, None], (3, K, 6, 6)), 2)
               - np.where(flat(on_b, 1), 1.0, 0.0) * flat(np.broadcast_to(weighted_b[:, :, None, :], (3, K, 6, 6)), 2))
     volume += np.sum(_dot(weight, term), axis=1)
-    volume /= 3.0
+    volume = np.where(thin, 0.0, volume / 3.0)
     return np.clip(volume, 0.0, np.minimum(np.prod(2 * half_a, axis=1), np.prod(2 * half_b, axis=1)))
 
 
