@@ -47,7 +47,8 @@ import numpy as np
 from simgen import CATEGORIES
 from selfsrpe.evaluation.box_iou import SYMMETRY_ROTATIONS, iou_3d_pairs
 from selfsrpe.evaluation.boxes import BoxArrays
-from selfsrpe.evaluation.errors import rotation_errors_deg, translation_errors_cm
+from selfsrpe.evaluation.errors import (rotation_errors_deg, rotation_errors_deg_reference, translation_errors_cm,
+                                       translation_errors_cm_reference)
 from selfsrpe.evaluation.legacy_nocs_iou import iou_3d_legacy_nocs_pairs
 
 NOCS_CATEGORIES = CATEGORIES  # the six NOCS categories, defined once in simgen
@@ -61,6 +62,10 @@ SHIFT_THRESHOLDS_CM = np.arange(11, dtype=np.float64)
 ANY_DEGREES, ANY_CM = 360.0, 100.0
 #: IoU above which a prediction/ground truth pair enters the pose matching (NOCS ``iou_pose_thres``).
 POSE_PREMATCH_IOU = 0.1
+
+#: ``corrected``: exact IoU, stable ties (the default); ``nocs``: the reference implementations
+#: number for number, for comparison with published tables (see the module docstring).
+PROTOCOLS = ("corrected", "nocs")
 
 HEADLINE_IOU = {"iou25": 0.25, "iou50": 0.50, "iou75": 0.75}
 HEADLINE_POSE = {"5deg2cm": (5, 2), "5deg5cm": (5, 5), "10deg2cm": (10, 2), "10deg5cm": (10, 5),
@@ -131,24 +136,49 @@ def threshold_index(grid: np.ndarray, value: float) -> int:
 # Matching
 # ---------------------------------------------------------------------------------------------
 
-def match_by_overlap(overlaps: np.ndarray, thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def descending_order(values: np.ndarray, ties: str = "stable") -> np.ndarray:
+    """Indices of ``values`` from the largest to the smallest.
+
+    ``ties="stable"`` (the corrected protocol): equal values keep their input order.
+    ``ties="reference"`` (the nocs protocol): NOCS/SPD's own ``np.argsort(values)[::-1]``, the
+    reversal of NumPy's default (unstable) sort, whose order of equal values depends on the NumPy
+    build and CPU dispatch (see the nocs_reference fixtures' README, point 2).
+    """
+    values = np.asarray(values)
+    if ties == "reference":
+        return np.argsort(values)[::-1]
+    if ties != "stable":
+        raise ValueError(f"ties must be 'stable' or 'reference', got {ties!r}")
+    return np.argsort(-values.astype(np.float64), kind="stable")
+
+
+def match_by_overlap(overlaps: np.ndarray, thresholds: np.ndarray, ties: str = "stable",
+                     float32: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Greedy NOCS matching on 3D IoU, for all thresholds at once.
 
     Args:
         overlaps: (P, G) IoUs of one image and one category, predictions in descending score order.
         thresholds: (T,) IoU thresholds; a match needs IoU strictly greater than the threshold.
+        ties: order of ground truths with equal IoU (:func:`descending_order`; "stable" visits the
+            later index first, as the reversal of a stable ascending sort).
+        float32: store the IoUs and compare them with the thresholds in float32, as the references
+            do (``overlaps = np.zeros(..., dtype=np.float32)``; NumPy 2 casts a Python-float
+            threshold to float32): an IoU within half a float32 step above 0.5 does not pass 0.5.
 
     Returns:
         pred_match (T, P) and gt_match (T, G): index of the matched partner, -1 when unmatched.
     """
-    overlaps = np.asarray(overlaps, dtype=np.float64)
-    thresholds = np.asarray(thresholds, dtype=np.float64)
+    dtype = np.float32 if float32 else np.float64
+    overlaps = np.asarray(overlaps, dtype=np.float64).astype(dtype)
+    thresholds = np.asarray(thresholds, dtype=np.float64).astype(dtype)
     P, G = overlaps.shape
     pred_match = -np.ones((len(thresholds), P), dtype=np.int64)
     gt_match = -np.ones((len(thresholds), G), dtype=np.int64)
     lowest = thresholds.min(initial=np.inf)
     for i in range(P):
-        for j in np.argsort(overlaps[i], kind="stable")[::-1]:  # best IoU first (NOCS order)
+        order = (np.argsort(overlaps[i])[::-1] if ties == "reference"
+                 else np.argsort(overlaps[i], kind="stable")[::-1])  # best IoU first (NOCS order)
+        for j in order:
             if overlaps[i, j] <= lowest:
                 break  # no threshold can be passed by this or any later ground truth
             take = (pred_match[:, i] < 0) & (gt_match[:, j] < 0) & (overlaps[i, j] > thresholds)
@@ -158,7 +188,7 @@ def match_by_overlap(overlaps: np.ndarray, thresholds: np.ndarray) -> tuple[np.n
 
 
 def match_by_pose_error(rotation_deg: np.ndarray, translation_cm: np.ndarray, degree_thresholds: np.ndarray,
-                        shift_thresholds_cm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                        shift_thresholds_cm: np.ndarray, ties: str = "stable") -> tuple[np.ndarray, np.ndarray]:
     """Greedy NOCS matching on pose error, for all (degree, cm) threshold pairs at once.
 
     Args:
@@ -167,6 +197,8 @@ def match_by_pose_error(rotation_deg: np.ndarray, translation_cm: np.ndarray, de
         degree_thresholds (D,), shift_thresholds_cm (S,): a pair matches when rotation error <= the
             degree threshold and translation error <= the cm threshold. Candidates are tried in
             ascending (degrees + cm).
+        ties: equal sums in index order ("stable") or NumPy's default sort ("reference", NOCS
+            ``np.argsort(sum_degree_shift)``).
 
     Returns:
         pred_match (D, S, P) and gt_match (D, S, G): partner index or -1.
@@ -179,35 +211,43 @@ def match_by_pose_error(rotation_deg: np.ndarray, translation_cm: np.ndarray, de
     pred_match = -np.ones((deg.shape[0], cm.shape[1], P), dtype=np.int64)
     gt_match = -np.ones((deg.shape[0], cm.shape[1], G), dtype=np.int64)
     for i in range(P):
-        for j in np.argsort(rot[i] + shift[i], kind="stable"):
+        total = rot[i] + shift[i]
+        for j in (np.argsort(total) if ties == "reference" else np.argsort(total, kind="stable")):
             take = (pred_match[..., i] < 0) & (gt_match[..., j] < 0) & (rot[i, j] <= deg) & (shift[i, j] <= cm)
             pred_match[take, i] = j
             gt_match[take, j] = i
     return pred_match, gt_match
 
 
-def average_precision(is_true_positive: np.ndarray, scores: np.ndarray, num_ground_truth: int) -> np.ndarray:
+def average_precision(is_true_positive: np.ndarray, scores: np.ndarray, num_ground_truth: int,
+                      ties: str = "stable") -> np.ndarray:
     """NOCS ``compute_ap_from_matches_scores``, vectorised over leading threshold axes.
 
     Args:
         is_true_positive: (..., N) bool, one column per prediction of the class (all images).
-        scores: (N,) confidences; ranked descending (stable for ties).
+        scores: (N,) confidences; ranked descending, ties by :func:`descending_order`.
         num_ground_truth: ground truths of the class (the recall denominator).
+        ties: "stable" (corrected protocol) or "reference" (nocs protocol: also the references'
+            float32 recall, ``cumsum(...).astype(np.float32) / len(gt_match)``, and their values
+            without ground truth: 0 without predictions, NaN with some).
 
     Returns:
-        (...) AP in [0, 1]; NaN where ``num_ground_truth`` is 0, 0 where there are no predictions.
+        (...) AP in [0, 1]. Without ground truth: NaN ("stable"), or as the references
+        ("reference"); 0 where there are no predictions.
     """
     tp = np.asarray(is_true_positive, dtype=bool)
     lead = tp.shape[:-1]
-    if num_ground_truth <= 0:
-        return np.full(lead, np.nan)
     n = tp.shape[-1]
+    reference = ties == "reference"
+    if num_ground_truth <= 0:
+        return np.zeros(lead) if (reference and n == 0) else np.full(lead, np.nan)
     if n == 0:
         return np.zeros(lead)
-    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    order = descending_order(scores, ties)
     hits = np.cumsum(tp[..., order], axis=-1)
     precision = hits / np.arange(1, n + 1)
-    recall = hits / float(num_ground_truth)
+    recall = (hits.astype(np.float32) / np.float32(num_ground_truth)).astype(np.float64) if reference \
+        else hits / float(num_ground_truth)
     zeros, ones = np.zeros(lead + (1,)), np.ones(lead + (1,))
     precision = np.concatenate([zeros, precision, zeros], axis=-1)
     recall = np.concatenate([zeros, recall, ones], axis=-1)
@@ -268,6 +308,7 @@ class AveragePrecisionResult:
     num_predictions: dict[str, int]
     num_pose_ground_truth: dict[str, int]
     iou_pose_threshold: float = POSE_PREMATCH_IOU
+    protocol: str = "corrected"
 
     def _iou_row(self, category: str, legacy: bool = False) -> np.ndarray:
         if category == "mean":
@@ -333,32 +374,45 @@ class _Group:
 def _tally_group(tally: _CategoryTally, iou: np.ndarray, legacy: np.ndarray, scores: np.ndarray, sym: np.ndarray,
                  pred_boxes: BoxArrays, gt_boxes: BoxArrays, iou_thresholds: np.ndarray,
                  degree_thresholds: np.ndarray, shift_thresholds_cm: np.ndarray, prematch_index: int,
-                 prematch_with_legacy_iou: bool) -> None:
+                 prematch_with_legacy_iou: bool, protocol: str = "corrected") -> None:
     """Match one image's predictions (descending score) and ground truths of one category.
 
     Args:
         iou, legacy: (P, G) exact and legacy IoUs; scores (P,); sym (G,) ground-truth symmetry.
         pred_boxes, gt_boxes: the P predictions and G ground truths.
+        protocol: "corrected" or "nocs" (see :data:`PROTOCOLS`); "nocs" ignores ``iou`` and
+            ``prematch_with_legacy_iou`` (it always uses the legacy IoU).
     """
-    pred_match, gt_match = match_by_overlap(iou, iou_thresholds)
-    legacy_pred_match, legacy_gt_match = match_by_overlap(legacy, iou_thresholds)
+    nocs = protocol == "nocs"
+    ties = "reference" if nocs else "stable"
+    if nocs:
+        pred_match, gt_match = match_by_overlap(legacy, iou_thresholds, ties, float32=True)
+        legacy_pred_match, legacy_gt_match = pred_match, gt_match
+    else:
+        pred_match, gt_match = match_by_overlap(iou, iou_thresholds)
+        legacy_pred_match, legacy_gt_match = match_by_overlap(legacy, iou_thresholds)
     tally.iou_tp.append(pred_match >= 0)
     tally.legacy_tp.append(legacy_pred_match >= 0)
     tally.scores.append(scores)
     tally.num_gt += len(gt_boxes)
 
-    pre_pred, pre_gt = (legacy_pred_match, legacy_gt_match) if prematch_with_legacy_iou else (pred_match, gt_match)
+    use_legacy = nocs or prematch_with_legacy_iou
+    pre_pred, pre_gt = (legacy_pred_match, legacy_gt_match) if use_legacy else (pred_match, gt_match)
     keep_p = pre_pred[prematch_index] >= 0
     keep_g = pre_gt[prematch_index] >= 0
-    rot = rotation_errors_deg(pred_boxes.rotation[keep_p], gt_boxes.rotation[keep_g], sym[keep_g])
-    shift = translation_errors_cm(pred_boxes.translation[keep_p], gt_boxes.translation[keep_g])
-    pose_pred_match, _ = match_by_pose_error(rot, shift, degree_thresholds, shift_thresholds_cm)
+    if nocs:
+        rot = rotation_errors_deg_reference(pred_boxes.rotation[keep_p], gt_boxes.rotation[keep_g], sym[keep_g])
+        shift = translation_errors_cm_reference(pred_boxes.translation[keep_p], gt_boxes.translation[keep_g])
+    else:
+        rot = rotation_errors_deg(pred_boxes.rotation[keep_p], gt_boxes.rotation[keep_g], sym[keep_g])
+        shift = translation_errors_cm(pred_boxes.translation[keep_p], gt_boxes.translation[keep_g])
+    pose_pred_match, _ = match_by_pose_error(rot, shift, degree_thresholds, shift_thresholds_cm, ties)
     tally.pose_tp.append(pose_pred_match >= 0)
     tally.pose_scores.append(scores[keep_p])
     tally.pose_num_gt += int(keep_g.sum())
 
 
-def _stack_by_image_and_category(ground_truth, predictions, categories):
+def _stack_by_image_and_category(ground_truth, predictions, categories, ties: str = "stable"):
     """Stack all predictions and ground truths once, grouped per image and category.
 
     Returns:
@@ -373,9 +427,9 @@ def _stack_by_image_and_category(ground_truth, predictions, categories):
             g = [x for x in gts if x.category == c]
             p = [x for x in preds if x.category == c]
             if not (g or p):
-                continue
+                continue  # (the references skip such a group too: it contributes nothing)
             scores = np.array([float(x.score) for x in p], dtype=np.float64)
-            order = np.argsort(-scores, kind="stable")  # NOCS: predictions by descending score
+            order = descending_order(scores, ties)  # NOCS: predictions by descending score
             p_idx = len(all_preds) + np.arange(len(p))
             g_idx = len(all_gts) + np.arange(len(g))
             all_preds += [p[i] for i in order]
@@ -396,7 +450,7 @@ def evaluate(ground_truth: Sequence[Sequence[GroundTruthLike]], predictions: Seq
              categories: Sequence[str] | None = None, iou_thresholds: np.ndarray = IOU_THRESHOLDS,
              degree_thresholds: np.ndarray = DEGREE_THRESHOLDS, shift_thresholds_cm: np.ndarray = SHIFT_THRESHOLDS_CM,
              iou_pose_threshold: float = POSE_PREMATCH_IOU, symmetry_rotations: int = SYMMETRY_ROTATIONS,
-             prematch_with_legacy_iou: bool = False) -> AveragePrecisionResult:
+             prematch_with_legacy_iou: bool = False, protocol: str = "corrected") -> AveragePrecisionResult:
     """Mean average precision over images, NOCS protocol (see the module docstring).
 
     Args:
@@ -411,12 +465,20 @@ def evaluate(ground_truth: Sequence[Sequence[GroundTruthLike]], predictions: Seq
             values 360° and 100 cm are appended, as NOCS does.
         iou_pose_threshold: IoU of the pose pre-match (NOCS ``iou_pose_thres`` = 0.1).
         symmetry_rotations: turns of the half-turn grid of the exact IoU for y-symmetric objects.
-        prematch_with_legacy_iou: pre-match for pose with the legacy IoU (as the published NOCS/SPD
-            numbers did) instead of the exact one.
+        prematch_with_legacy_iou: (corrected protocol only) pre-match for pose with the legacy IoU
+            instead of the exact one; the nocs protocol always does.
+        protocol: "corrected" (default: exact IoU, stable ties, categories without ground truth
+            left out of the mean) or "nocs" (the reference implementations number for number:
+            legacy IoU for the IoU APs and the pre-match, their tie order, float32 IoU storage,
+            float32 recall, all six NOCS categories in the mean with 0 / NaN where a category has
+            no ground truth). See the module docstring and README "Evaluation".
 
     Returns:
         :class:`AveragePrecisionResult`.
     """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    nocs = protocol == "nocs"
     if len(ground_truth) != len(predictions):
         raise ValueError(f"ground_truth has {len(ground_truth)} images but predictions has {len(predictions)}; "
                          "give one (possibly empty) list per image to both")
@@ -426,13 +488,15 @@ def evaluate(ground_truth: Sequence[Sequence[GroundTruthLike]], predictions: Seq
     prematch_index = threshold_index(iou_thresholds, iou_pose_threshold)
     if categories is None:
         seen = {x.category for views in (ground_truth, predictions) for view in views for x in view}
-        categories = [c for c in NOCS_CATEGORIES if c in seen] + sorted(seen - set(NOCS_CATEGORIES))
+        categories = (list(NOCS_CATEGORIES) if nocs else
+                      [c for c in NOCS_CATEGORIES if c in seen] + sorted(seen - set(NOCS_CATEGORIES)))
     categories = list(dict.fromkeys(str(c) for c in categories))
 
     pred_boxes, gt_boxes, scores, sym, groups, pair_pred, pair_gt = _stack_by_image_and_category(
-        ground_truth, predictions, categories)
-    # All IoUs of the data set in one vectorised pass.
-    pair_iou = iou_3d_pairs(pred_boxes.take(pair_pred), gt_boxes.take(pair_gt), sym[pair_gt], symmetry_rotations)
+        ground_truth, predictions, categories, "reference" if nocs else "stable")
+    # All IoUs of the data set in one vectorised pass (the nocs protocol needs only the legacy one).
+    pair_iou = (np.zeros(len(pair_pred)) if nocs else
+                iou_3d_pairs(pred_boxes.take(pair_pred), gt_boxes.take(pair_gt), sym[pair_gt], symmetry_rotations))
     pair_legacy = iou_3d_legacy_nocs_pairs(pred_boxes.take(pair_pred), gt_boxes.take(pair_gt), sym[pair_gt])
     # Greedy matching per image and category.
     tallies = {c: _CategoryTally() for c in categories}
@@ -442,27 +506,33 @@ def evaluate(ground_truth: Sequence[Sequence[GroundTruthLike]], predictions: Seq
         num_predictions[grp.category] += shape[0]
         _tally_group(tallies[grp.category], pair_iou[grp.pairs].reshape(shape), pair_legacy[grp.pairs].reshape(shape),
                      scores[grp.preds], sym[grp.gts], pred_boxes.take(grp.preds), gt_boxes.take(grp.gts),
-                     iou_thresholds, degree_thresholds, shift_thresholds_cm, prematch_index, prematch_with_legacy_iou)
+                     iou_thresholds, degree_thresholds, shift_thresholds_cm, prematch_index, prematch_with_legacy_iou,
+                     protocol)
 
     T, D, S = len(iou_thresholds), len(degree_thresholds), len(shift_thresholds_cm)
-    scored = [c for c in categories if tallies[c].num_gt > 0]
+    # corrected: a category without ground truth is not scored; nocs: every category is a row.
+    scored = list(categories) if nocs else [c for c in categories if tallies[c].num_gt > 0]
+    ties = "reference" if nocs else "stable"
     iou_aps, legacy_aps, pose_aps = {}, {}, {}
-    for c in scored:
-        t = tallies[c]
-        scores = t._stack(t.scores, (), np.float64)
-        iou_aps[c] = average_precision(t._stack(t.iou_tp, (T,), bool), scores, t.num_gt)
-        legacy_aps[c] = average_precision(t._stack(t.legacy_tp, (T,), bool), scores, t.num_gt)
-        pose_tp = t._stack(t.pose_tp, (D, S), bool)
-        pose_scores = t._stack(t.pose_scores, (), np.float64)
-        pose_aps[c] = (average_precision(pose_tp, pose_scores, t.pose_num_gt) if t.pose_num_gt > 0
-                       else np.zeros((D, S)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for c in scored:
+            t = tallies[c]
+            scores = t._stack(t.scores, (), np.float64)
+            iou_aps[c] = average_precision(t._stack(t.iou_tp, (T,), bool), scores, t.num_gt, ties)
+            legacy_aps[c] = (iou_aps[c] if nocs else
+                             average_precision(t._stack(t.legacy_tp, (T,), bool), scores, t.num_gt, ties))
+            pose_tp = t._stack(t.pose_tp, (D, S), bool)
+            pose_scores = t._stack(t.pose_scores, (), np.float64)
+            pose_aps[c] = (average_precision(pose_tp, pose_scores, t.pose_num_gt, ties) if (t.pose_num_gt > 0 or nocs)
+                           else np.zeros((D, S)))
 
     def mean(table: dict, shape: tuple[int, ...]) -> np.ndarray:
         return np.mean([table[c] for c in scored], axis=0) if scored else np.full(shape, np.nan)
 
     return AveragePrecisionResult(
         categories=tuple(scored),
-        unscored_categories=tuple(c for c in categories if tallies[c].num_gt == 0 and num_predictions[c] > 0),
+        unscored_categories=tuple(c for c in categories if tallies[c].num_gt == 0 and num_predictions[c] > 0
+                                  and c not in scored),
         iou_thresholds=iou_thresholds,
         degree_thresholds=degree_thresholds,
         shift_thresholds_cm=shift_thresholds_cm,
@@ -476,4 +546,5 @@ def evaluate(ground_truth: Sequence[Sequence[GroundTruthLike]], predictions: Seq
         num_predictions={c: num_predictions[c] for c in scored},
         num_pose_ground_truth={c: tallies[c].pose_num_gt for c in scored},
         iou_pose_threshold=float(iou_pose_threshold),
+        protocol=protocol,
     )

@@ -58,6 +58,42 @@ def rotation_error_deg(R_pred: np.ndarray, R_gt: np.ndarray, symmetric_about_y: 
     return float(rotation_errors_deg(R_pred, R_gt, bool(symmetric_about_y))[0, 0])
 
 
+def rotation_errors_deg_reference(R_pred: np.ndarray, R_gt: np.ndarray, symmetric_about_y) -> np.ndarray:
+    """(P, G) rotation errors in degrees computed as SPD ``compute_RT_errors`` does (nocs protocol).
+
+    ``arccos(clip((tr(R1 @ R2.T) - 1) / 2, -1, 1))``, or for y-symmetric ground truth
+    ``arccos(clip(y1 . y2 / (|y1| |y2|), -1, 1))`` with ``yi = Ri @ [0, 1, 0]``, pair by pair in the
+    references' operation order. Near 0° and 180° arccos amplifies round-off (a perfect estimate
+    gives up to ~1e-6° instead of 0); NOCS's ``compute_RT_degree_cm_symmetry`` does not clip and
+    returns NaN there on some builds — this follows SPD, which clips.
+    """
+    Rp = np.asarray(R_pred, dtype=np.float64).reshape(-1, 3, 3)
+    Rg = np.asarray(R_gt, dtype=np.float64).reshape(-1, 3, 3)
+    sym = np.broadcast_to(np.asarray(symmetric_about_y, dtype=bool), (len(Rg),))
+    y = np.array([0, 1, 0])
+    out = np.zeros((len(Rp), len(Rg)))
+    for i in range(len(Rp)):
+        for j in range(len(Rg)):
+            if sym[j]:
+                y1, y2 = Rp[i] @ y, Rg[j] @ y
+                cos_theta = y1.dot(y2) / (np.linalg.norm(y1) * np.linalg.norm(y2))
+            else:
+                cos_theta = (np.trace(Rp[i] @ Rg[j].transpose()) - 1) / 2
+            out[i, j] = np.arccos(np.clip(cos_theta, -1.0, 1.0)) * 180 / np.pi
+    return out
+
+
+def translation_errors_cm_reference(t_pred: np.ndarray, t_gt: np.ndarray) -> np.ndarray:
+    """(P, G) ``np.linalg.norm(T1 - T2) * 100`` pair by pair, as the references (nocs protocol)."""
+    tp = np.asarray(t_pred, dtype=np.float64).reshape(-1, 3)
+    tg = np.asarray(t_gt, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros((len(tp), len(tg)))
+    for i in range(len(tp)):
+        for j in range(len(tg)):
+            out[i, j] = np.linalg.norm(tp[i] - tg[j]) * 100
+    return out
+
+
 def translation_errors_cm(t_pred: np.ndarray, t_gt: np.ndarray) -> np.ndarray:
     """(P, G) pairwise Euclidean distances in centimetres between (P, 3) and (G, 3) metre positions."""
     tp = np.asarray(t_pred, dtype=np.float64).reshape(-1, 3)
