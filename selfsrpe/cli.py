@@ -13,7 +13,7 @@ def _evaluate(args) -> int:
 
     estimator = make_estimator(args.estimator, data_dir=args.data, seed=args.seed, config=args.estimator_config)
     result = evaluate_estimator(estimator, args.data, args.out, max_scenes=args.max_scenes,
-                                overlay_scenes=args.overlays)
+                                overlay_scenes=args.overlays, protocol=args.protocol)
     print((result.report_dir / "metrics.md").read_text())
     print(f"report: {result.report_dir}/ (metrics.json, metrics.md, map_curves.png, scene overlays)")
     return 0
@@ -82,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--estimator-config", metavar="FILE.yaml",
                    help="settings of the estimator (icp: any IcpConfig fields, see selfsrpe/estimators/icp.py)")
     e.add_argument("--seed", type=int, help="seed of randomised estimators (default: the configuration's, 0)")
+    e.add_argument("--protocol", choices=("corrected", "nocs"), default="corrected",
+                   help="protocol of the per-category table, metrics.json 'mean' and the curves: corrected (exact "
+                        "IoU, stable ties; default) or nocs (the NOCS/SPD reference code number for number, for "
+                        "published tables); the report shows both protocols' mean rows, labelled")
     e.set_defaults(func=_evaluate)
     m = sub.add_parser("model", help="describe a Self-SRPE network; draw its pyramid on a scene")
     m.add_argument("--config", help="model configuration YAML (default: the built-in defaults)")

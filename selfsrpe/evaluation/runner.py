@@ -1,6 +1,10 @@
 """Run an estimator over a dataset and score it: the one place, with ``oracle``, that reads
 ground truth. Writes ``metrics.json``, ``metrics.md``, mAP curve plots and scene overlays.
 
+``metrics.json`` records the ``protocol`` its ``mean`` / ``per_category`` follow (``corrected``, the
+default, or ``nocs``, the reference implementations number for number) and, under ``protocols``,
+the headline of both, so that a table can never be read as the other protocol's.
+
 ``metrics.json`` also records what the figures came from (``selfsrpe.evaluation.provenance``):
 ``estimator_record`` (name, class, seed, configuration), ``software`` (versions and source
 digests), ``dataset_manifest_sha256`` and the evaluated ``scene_indices``.
@@ -29,6 +33,12 @@ from simgen.dataset.ground_truth_reader import GroundTruthReader
 from simgen.dataset.observation_reader import ObservationReader
 
 HEADLINE_KEYS = ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
+#: How reports name each protocol (metrics.json ``protocols[name]["description"]``, metrics.md).
+PROTOCOL_LABELS = {
+    "corrected": "corrected: exact oriented-box IoU for IoU APs and the IoU-0.1 pose pre-match, ties in input order",
+    "nocs": "nocs: NOCS/SPD reference code number for number (legacy IoU, argsort()[::-1] ties, float32 IoU); "
+            "comparable with published tables",
+}
 #: Chamfer distances are reported x 1e3 (NOCS-normalised units), as in the shape tables of SPD/SGPA.
 CHAMFER_FACTOR = 1e3
 
@@ -40,8 +50,14 @@ class EvaluationResult:
 
 
 def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max_scenes: int | None = None,
-                       overlay_scenes: int = 3, progress: bool = True) -> EvaluationResult:
-    """Score ``estimator`` on the dataset in ``data_dir``; write the report into ``out_dir``."""
+                       overlay_scenes: int = 3, progress: bool = True, protocol: str = "corrected") -> EvaluationResult:
+    """Score ``estimator`` on the dataset in ``data_dir``; write the report into ``out_dir``.
+
+    ``protocol`` (:data:`selfsrpe.evaluation.average_precision.PROTOCOLS`) selects the protocol of
+    ``mean``, ``per_category`` and the curves; both protocols' headlines are computed and reported.
+    """
+    if protocol not in ap.PROTOCOLS:
+        raise ValueError(f"protocol must be one of {', '.join(ap.PROTOCOLS)}, got {protocol!r}")
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     observations = ObservationReader(data_dir)
@@ -80,9 +96,15 @@ def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max
                     view.depth, view.intrinsics, preds, observed, out_dir / f"scene_{index:06d}_boxes.png",
                     f"{estimator.name}: scene {index}", gt_shapes))
 
-    result = ap.evaluate(gt_views, pred_views)
+    results = {name: ap.evaluate(gt_views, pred_views, protocol=name) for name in ap.PROTOCOLS}
+    result = results[protocol]
     headline = result.headline()
     categories = [c for c in headline if c != "mean"]
+    protocols = {}
+    for name, r in results.items():
+        h = r.headline()
+        protocols[name] = {"description": PROTOCOL_LABELS[name], "mean": dict(h["mean"]),
+                           "per_category": {c: dict(v) for c, v in h.items() if c != "mean"}}
     metrics = {
         "estimator": estimator.name,
         "estimator_record": estimator_record(estimator),
@@ -94,6 +116,8 @@ def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max
         "scene_indices": [int(i) for i in indices],
         "objects": objects,
         "seconds_per_object": seconds / max(objects, 1),
+        "protocol": protocol,
+        "protocols": protocols,
         "mean": dict(headline["mean"]),
         "per_category": {c: dict(headline[c]) for c in categories},
         "median_errors": {},

@@ -76,7 +76,7 @@ def test_cli_writes_the_report(clean_dataset, tmp_path, capsys):
     assert set(metrics["per_category"]) <= {"bottle", "bowl", "camera", "can", "laptop", "mug"}
     for name in ("metrics.md", "map_curves.png", "scene_000000_boxes.png"):
         assert (out / name).stat().st_size > 500, name
-    assert "| **mean** |" in capsys.readouterr().out
+    assert "| **mean (corrected)** |" in capsys.readouterr().out
 
 
 def test_unknown_estimator_is_named(clean_dataset, tmp_path, capsys):
@@ -164,3 +164,24 @@ def test_cli_sets_the_icp_configuration_from_yaml(clean_dataset, tmp_path, capsy
     assert main(["evaluate", "--data", str(clean_dataset), "--estimator", "centroid", "--estimator-config",
                  str(config), "--out", str(out)]) == 2
     assert "takes no configuration" in capsys.readouterr().err
+
+
+def test_protocol_switch_is_recorded_and_both_mean_rows_are_reported(clean_dataset, tmp_path, capsys):
+    for protocol in ("corrected", "nocs"):
+        out = tmp_path / protocol
+        assert main(["evaluate", "--data", str(clean_dataset), "--estimator", "centroid", "--out", str(out),
+                     "--max-scenes", "1", "--overlays", "0", "--protocol", protocol]) == 0
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["protocol"] == protocol
+        assert set(metrics["protocols"]) == {"corrected", "nocs"}
+        for key in HEADLINE_KEYS:
+            assert metrics["mean"][key] == metrics["protocols"][protocol]["mean"][key] or (
+                metrics["mean"][key] != metrics["mean"][key])  # NaN equals nothing
+        report = (out / "metrics.md").read_text()
+        other = "nocs" if protocol == "corrected" else "corrected"
+        assert f"**mean ({protocol})**" in report and f"| mean ({other}) |" in report
+        assert "`nocs` — nocs: NOCS/SPD reference code" in report
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--data", str(clean_dataset), "--estimator", "centroid", "--out", str(tmp_path / "x"),
+              "--protocol", "spd"])
+    assert "invalid choice: 'spd'" in capsys.readouterr().err
