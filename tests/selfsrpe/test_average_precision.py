@@ -1,0 +1,182 @@
+"""Matching and AP rules that a one-line change of the metric code would break (issue 9, item 5).
+
+Each test names the fault it catches; each was checked to fail with that fault applied by hand:
+- AP without the monotone precision envelope;
+- pose candidates ordered by rotation only / in index order (instead of ascending degrees + cm);
+- pose pre-match at IoU 0.25 instead of 0.1;
+- the legacy IoU's symmetric loop turning the ground truth instead of the prediction;
+- ``<`` instead of ``<=`` on the pose thresholds; ``>=`` instead of ``>`` on the IoU thresholds.
+Also the protocols' differences: tie order, float32 IoU storage, categories without ground truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selfsrpe.evaluation import average_precision as ap
+from selfsrpe.evaluation.average_precision import (GroundTruthBox, PredictedBox, average_precision, descending_order,
+                                                   evaluate, match_by_overlap, match_by_pose_error)
+from selfsrpe.evaluation.boxes import NOCS_CORNER_SIGNS
+from selfsrpe.evaluation.legacy_nocs_iou import iou_3d_legacy_nocs
+from selfsrpe.geometry.transforms import rotation_about_y
+
+TIES = ("stable", "reference")
+
+
+def random_rotation(seed: int) -> np.ndarray:
+    q = np.random.default_rng(seed).normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("ties", TIES)
+def test_ap_uses_the_monotone_precision_envelope(ties):
+    # miss, hit, hit over 2 ground truths: precision 0, 1/2, 2/3 at recall 0, 1/2, 1. The envelope
+    # lifts the precision at recall 1/2 to 2/3: AP = 2/3 (without it, 1/2 * 1/2 + 1/2 * 2/3 = 7/12).
+    tp = np.array([False, True, True])
+    got = average_precision(tp, np.array([0.9, 0.8, 0.7]), 2, ties)
+    assert got == pytest.approx(2 / 3, abs=1e-7)
+
+
+@pytest.mark.parametrize("ties", TIES)
+def test_pose_candidates_are_ordered_by_degrees_plus_cm_not_by_rotation_alone(ties):
+    # GT 0: 2°, 1 cm (sum 3); GT 1: 1°, 4 cm (sum 5). Both pass 10°10cm; the smaller sum wins.
+    rot = np.array([[2.0, 1.0]])
+    cm = np.array([[1.0, 4.0]])
+    pred_match, gt_match = match_by_pose_error(rot, cm, np.array([10.0]), np.array([10.0]), ties)
+    assert pred_match[0, 0, 0] == 0 and gt_match[0, 0].tolist() == [0, -1]
+
+
+@pytest.mark.parametrize("ties", TIES)
+def test_pose_candidates_are_ordered_by_degrees_plus_cm_not_by_index(ties):
+    # GT 0: 3°, 3 cm (sum 6); GT 1: 1°, 1 cm (sum 2): GT 1 is taken, and the second prediction
+    # (which only fits GT 0) then gets GT 0.
+    rot = np.array([[3.0, 1.0], [3.0, 50.0]])
+    cm = np.array([[3.0, 1.0], [3.0, 50.0]])
+    pred_match, _ = match_by_pose_error(rot, cm, np.array([10.0]), np.array([10.0]), ties)
+    assert pred_match[0, 0].tolist() == [1, 0]
+
+
+def test_pose_prematch_is_at_iou_0_1():
+    """(The nocs protocol's pre-match is pinned by the golden set D09, whose IoUs sit 1e-9 either side
+    of 0.1; a legacy IoU below 0.25 with a good pose is hard to build: it is dominated by position.)"""
+    assert ap.POSE_PREMATCH_IOU == 0.1
+    # A concentric, identically posed copy at 0.55 of the scale: exact IoU 0.55^3 = 0.166 (between
+    # 0.1 and 0.25); perfect pose. It enters the pose AP only with the pre-match at 0.1.
+    R = random_rotation(3)
+    g = GroundTruthBox("camera", R, np.array([0.02, -0.01, 0.9]), 0.3, np.array([0.6, 0.5, 0.62]))
+    p = PredictedBox("camera", R, g.translation.copy(), 0.55 * g.scale, g.size.copy(), 0.9)
+    r = evaluate([[g]], [[p]])
+    assert r.num_pose_ground_truth["camera"] == 1
+    assert r.pose_ap("camera", 10, 10) == pytest.approx(1.0)
+    assert r.iou_ap("camera", 0.25) == 0.0
+
+
+def reference_compute_3d_iou_new(RT_1, RT_2, scales_1, scales_2, symmetric):
+    """A transcription of NOCS ``compute_3d_iou_new`` (the test's oracle): the PREDICTION (first
+    argument) is turned about its own y axis, 20 steps of 18°."""
+    def get_3d_bbox(scale):
+        return (NOCS_CORNER_SIGNS * np.asarray(scale) / 2).T  # (3, 8)
+
+    def transform(coords, RT):
+        return (RT @ np.vstack([coords, np.ones((1, coords.shape[1]))]))[:3]
+
+    def asymmetric_3d_iou(RT_1, RT_2):
+        b1, b2 = transform(get_3d_bbox(scales_1), RT_1), transform(get_3d_bbox(scales_2), RT_2)
+        max1, min1, max2, min2 = np.amax(b1, 0), np.amin(b1, 0), np.amax(b2, 0), np.amin(b2, 0)
+        overlap_min, overlap_max = np.maximum(min1, min2), np.minimum(max1, max2)
+        if np.amin(overlap_max - overlap_min) < 0:
+            inter = 0
+        else:
+            inter = np.prod(overlap_max - overlap_min)
+        union = np.prod(max1 - min1) + np.prod(max2 - min2) - inter
+        return inter / union
+
+    if not symmetric:
+        return asymmetric_3d_iou(RT_1, RT_2)
+    best = 0
+    for i in range(20):
+        turn = np.eye(4)
+        turn[:3, :3] = rotation_about_y(2 * np.pi * i / 20)
+        best = max(best, asymmetric_3d_iou(RT_1 @ turn, RT_2))
+    return best
+
+
+def test_legacy_iou_turns_the_prediction_about_its_own_y_axis():
+    differs = 0
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        g = GroundTruthBox("bottle", random_rotation(10 + seed), np.array([0.1, 0.05, 0.8]), 0.25,
+                           rng.uniform(0.3, 0.8, 3), True)
+        p = PredictedBox("bottle", random_rotation(20 + seed), g.translation + rng.normal(0, 0.02, 3), 0.24,
+                         rng.uniform(0.3, 0.8, 3))
+        RT = lambda b: np.block([[b.scale * b.rotation, b.translation[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+        want = reference_compute_3d_iou_new(RT(p), RT(g), p.size, g.size, True)
+        assert iou_3d_legacy_nocs(p, g, True) == pytest.approx(want, abs=1e-12)
+        # turning the ground truth instead gives another number for these pairs
+        turned_gt = max(reference_compute_3d_iou_new(RT(p), RT(g) @ np.block(
+            [[rotation_about_y(2 * np.pi * i / 20), np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]),
+            p.size, g.size, False) for i in range(20))
+        differs += abs(turned_gt - want) > 1e-6
+    assert differs >= 3
+
+
+@pytest.mark.parametrize("ties", TIES)
+def test_pose_thresholds_admit_equality(ties):
+    # exactly 5° and 2 cm pass 5°2cm (NOCS: `> threshold` rejects, equality passes)
+    pred_match, _ = match_by_pose_error(np.array([[5.0]]), np.array([[2.0]]), np.array([4.0, 5.0]),
+                                        np.array([1.5, 2.0]), ties)
+    assert pred_match[:, :, 0].tolist() == [[-1, -1], [-1, 0]]
+
+
+@pytest.mark.parametrize("float32", (False, True))
+def test_iou_thresholds_need_strictly_greater(float32):
+    pred_match, gt_match = match_by_overlap(np.array([[0.5]]), np.array([0.25, 0.5, 0.75]),
+                                            "reference" if float32 else "stable", float32)
+    assert pred_match[:, 0].tolist() == [0, -1, -1] and gt_match[:, 0].tolist() == [0, -1, -1]
+
+
+def test_float32_iou_storage_is_nocs_only():
+    # 0.5 + 1e-8 rounds to 0.5 in float32: passes 0.5 in the corrected protocol, not in nocs.
+    iou = np.array([[0.5 + 1e-8]])
+    assert match_by_overlap(iou, np.array([0.5]))[0][0, 0] == 0
+    assert match_by_overlap(iou, np.array([0.5]), "reference", float32=True)[0][0, 0] == -1
+
+
+def test_tie_rules():
+    scores = np.array([1.0, 0.5, 1.0, 1.0, 0.5])
+    # corrected: ties in input order
+    assert descending_order(scores, "stable").tolist() == [0, 2, 3, 1, 4]
+    # nocs: the references' own call, whatever this NumPy build makes of it
+    assert descending_order(scores, "reference").tolist() == np.argsort(scores)[::-1].tolist()
+    with pytest.raises(ValueError, match="ties"):
+        descending_order(scores, "random")
+    # equal scores, hit then miss over one ground truth: the hit ranks first in the corrected rule
+    assert average_precision(np.array([True, False]), np.ones(2), 1, "stable") == pytest.approx(1.0)
+    assert average_precision(np.array([False, True]), np.ones(2), 1, "stable") == pytest.approx(0.5)
+
+
+def test_categories_without_ground_truth():
+    R = random_rotation(5)
+    bottle = GroundTruthBox("bottle", R, np.array([0.0, 0.0, 0.8]), 0.2, np.array([0.4, 0.8, 0.4]), True)
+    hit = PredictedBox("bottle", R, bottle.translation.copy(), 0.2, bottle.size.copy(), 0.9)
+    stray = PredictedBox("can", R, np.array([0.3, 0.0, 0.8]), 0.1, np.array([0.5, 0.6, 0.5]), 0.5)
+    corrected = evaluate([[bottle]], [[hit, stray]])
+    assert corrected.categories == ("bottle",) and corrected.unscored_categories == ("can",)
+    assert corrected.iou_ap("mean", 0.5) == pytest.approx(1.0)
+    # nocs: every category is a row; no GT and no prediction gives 0, predictions without GT NaN
+    nocs = evaluate([[bottle]], [[hit]], protocol="nocs")
+    assert nocs.categories == ap.NOCS_CATEGORIES
+    assert nocs.iou_ap("bowl", 0.5) == 0.0 and nocs.iou_ap("mean", 0.5) == pytest.approx(1 / 6)
+    assert nocs.pose_ap("mean", 10, 10) == pytest.approx(1 / 6)
+    nocs = evaluate([[bottle]], [[hit, stray]], protocol="nocs")
+    assert np.isnan(nocs.iou_ap("can", 0.5)) and np.isnan(nocs.iou_ap("mean", 0.5))
+    assert nocs.pose_ap("can", 10, 10) == 0.0
+
+
+def test_unknown_protocol_is_named():
+    with pytest.raises(ValueError, match="protocol must be one of corrected, nocs"):
+        evaluate([[]], [[]], protocol="spd")
