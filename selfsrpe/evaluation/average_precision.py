@@ -3,9 +3,18 @@
 Reproduces, with our data structures, hughw19/NOCS_CVPR2019 ``utils.py`` ``compute_degree_cm_mAP``
 (``compute_3d_matches``, ``compute_RT_overlaps``, ``compute_match_from_degree_cm``,
 ``compute_ap_from_matches_scores``) as run by SPD (mentian/object-deformnet ``evaluate.py``:
-``compute_mAP(..., iou_pose_thres=0.1, use_matches_for_pose=True)``, "to be consistent with NOCS").
-The one deliberate difference: the 3D IoU is the exact IoU of the oriented boxes
-(:func:`selfsrpe.evaluation.box_iou.iou_3d`); the legacy NOCS IoU is reported beside it, labelled.
+``compute_mAP(..., iou_pose_thres=0.1, use_matches_for_pose=True)``, "to be consistent with NOCS"),
+under two protocols (:data:`PROTOCOLS`, README "Evaluation" gives the measured differences):
+
+- ``corrected`` (default): the 3D IoU is the exact IoU of the oriented boxes
+  (:func:`selfsrpe.evaluation.box_iou.iou_3d`), for the IoU APs and the pose pre-match; ties in
+  score keep the input order (stable); float64 throughout; categories without ground truth are
+  not scored. The legacy NOCS IoU's APs are reported beside it, labelled ``legacy_iou*``.
+- ``nocs``: the reference code number for number (golden tests: tests/selfsrpe/test_nocs_reference.py):
+  legacy NOCS IoU (:mod:`selfsrpe.evaluation.legacy_nocs_iou`) for the IoU APs and the pre-match,
+  stored and compared in float32; ``np.argsort(scores)[::-1]`` tie order (NumPy-build dependent);
+  float32 recall; SPD's clipped-arccos rotation errors and per-pair translation norms; all six NOCS
+  categories scored, 0 without ground truth and predictions, NaN with predictions only.
 
 Protocol, per image (view) and per category:
 
@@ -27,10 +36,12 @@ Protocol, per image (view) and per category:
    from the right, and AP = sum over recall steps of (recall step) x (precision there).
    Denominator: the number of ground truths of the class (for pose: those matched at IoU 0.1).
 
-Conventions for edge cases (NOCS would produce NaN or count them as 0): a category with no ground
-truth in the whole set is not scored and is excluded from the mean; a category with ground truth
-but no prediction has AP 0; a category with ground truth but none matched at IoU 0.1 has pose AP 0.
-The mean is over the scored categories. Ties in score keep the input order (stable sort).
+Conventions for edge cases of the corrected protocol (the nocs protocol does what the references
+do: 0 or NaN): a category with no ground truth in the whole set is not scored and is excluded from
+the mean; a category with ground truth but no prediction has AP 0; a category with ground truth but
+none matched at IoU 0.1 has pose AP 0. The mean is over the scored categories. Ties in score keep
+the input order (stable sort): within an image the estimator's order, over the set earlier images
+first.
 
 Thresholds (SPD/NOCS): IoU ``k / 100`` for k = 0..100 (exact decimal grid points, so 0.25 is the
 double nearest 0.25); rotation 0..60° in 1° steps and translation 0..10 cm in 1 cm steps, each
