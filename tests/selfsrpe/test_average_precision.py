@@ -180,3 +180,10 @@ def test_categories_without_ground_truth():
 def test_unknown_protocol_is_named():
     with pytest.raises(ValueError, match="protocol must be one of corrected, nocs"):
         evaluate([[]], [[]], protocol="spd")
+
+
+def test_nocs_recall_is_float32_as_in_the_references():
+    # one hit over 3 ground truths: AP = recall = 1/3, which the references hold in float32
+    tp, scores = np.array([True]), np.array([0.5])
+    assert average_precision(tp, scores, 3, "reference") == float(np.float32(1 / 3)) != 1 / 3
+    assert average_precision(tp, scores, 3, "stable") == 1 / 3
