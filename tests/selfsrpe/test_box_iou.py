@@ -7,7 +7,14 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 from scipy.spatial.transform import Rotation
 
-from selfsrpe.evaluation.box_iou import oriented_box_intersection_volumes, oriented_box_iou, oriented_box_ious
+from selfsrpe.evaluation import box_iou
+from selfsrpe.evaluation.box_iou import (iou_3d, iou_3d_matrix, iou_3d_pairs, oriented_box_intersection_volume,
+                                         oriented_box_intersection_volumes, oriented_box_iou, oriented_box_ious,
+                                         symmetry_search_angles)
+from types import SimpleNamespace
+
+# A division by zero that escapes its errstate (a parallel edge and plane, an empty union) is a fault.
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 
 I = np.eye(3)
 
@@ -207,3 +214,171 @@ def test_iou_is_volume_over_union():
     union = np.prod(ea, axis=1) + np.prod(eb, axis=1) - v
     np.testing.assert_allclose(oriented_box_ious(ea, Ra, ta, eb, Rb, tb), v / union, rtol=1e-12)
     assert oriented_box_iou(ea[0], Ra[0], ta[0], ea[0], Ra[0], ta[0]) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_perturbed_contacts_stay_within_the_tolerance_slab():
+    # Face, edge and vertex contact with the second box turned and moved by eps (1e-16 .. 1e-9):
+    # the intersection is at most an eps-thin slab, in either order. Without the opposite-face
+    # rule these came out as large as the boxes themselves.
+    rng = np.random.default_rng(91)
+    K = 300
+    ea, eb = rng.uniform(0.05, 0.3, (K, 3)), rng.uniform(0.05, 0.3, (K, 3))
+    R = Rotation.random(K, random_state=92).as_matrix()
+    ta = rng.normal(0, 0.3, (K, 3))
+    offsets = rng.uniform(-0.9, 0.9, (K, 3)) * (ea + eb) / 2
+    for k in range(K):
+        for j, axis in enumerate(rng.permutation(3)[:1 + k % 3]):  # 1, 2 or 3 contact axes
+            offsets[k, axis] = rng.choice([-1, 1]) * (ea[k, axis] + eb[k, axis]) / 2
+    eps = 10.0 ** rng.uniform(-16, -9, K)
+    Rb = Rotation.from_rotvec(rng.normal(size=(K, 3)) * eps[:, None]).as_matrix() @ R
+    tb = ta + np.einsum("kij,kj->ki", R, offsets) + rng.normal(size=(K, 3)) * eps[:, None]
+    area = np.maximum(ea.max(axis=1), eb.max(axis=1)) ** 2
+    for v in both_orders(ea, R, ta, eb, Rb, tb):
+        assert np.all(v >= 0.0)
+        assert np.all(v <= area * eps), (v / (area * eps)).max()
+
+
+def test_tolerance_is_per_pair_in_a_batch():
+    # A 1e-7 overlap of unit boxes is a volume, even beside a pair of 100 m boxes (whose coincidence
+    # tolerance is 5e-7) in the same call.
+    ea = np.array([[1.0, 1, 1], [100.0, 100, 100]])
+    eb = np.array([[0.5, 0.5, 0.5], [100.0, 100, 100]])
+    tb = np.array([[0.75 - 1e-7, 0, 0], [10.0, 0, 0]])
+    for v in both_orders(ea, np.stack([I, I]), np.zeros((2, 3)), eb, np.stack([I, I]), tb):
+        assert v[0] == pytest.approx(0.25e-7, rel=1e-3)
+        assert v[1] == pytest.approx(90 * 100 * 100, rel=1e-12)
+
+
+def test_flush_faces_of_differently_indexed_planes_agree_with_the_reference():
+    # B turned by 90° about A's z (and about x) relative to A, so that A's face i lies on B's face
+    # j != i: the coincidence tables must not be read as if they were symmetric.
+    rng = np.random.default_rng(93)
+    ea = np.array([0.2, 0.3, 0.4])
+    for turn, eb in ((Rotation.from_euler("z", 90, degrees=True), np.array([0.3, 0.1, 0.4])),
+                     (Rotation.from_euler("x", 90, degrees=True), np.array([0.1, 0.4, 0.2])),
+                     (Rotation.from_euler("zx", [90, 90], degrees=True), np.array([0.3, 0.4, 0.1]))):
+        Rt = turn.as_matrix()
+        ext_b_in_a = np.abs(Rt) @ eb  # B's extents along A's axes
+        for k in range(8):
+            offset = (ea - ext_b_in_a) / 2 * rng.choice([-1, 1], 3)  # flush with A's faces
+            offset[k % 3] += rng.uniform(0, 0.05) * (k % 2)  # sticking out along one axis
+            R = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+            ta = rng.normal(0, 0.3, 3)
+            case = (ea, R, ta, eb, R @ Rt, ta + R @ offset)
+            ref = reference_volume(*case)
+            assert ref > 0
+            va, vb = both_orders(*case)
+            assert va[0] == pytest.approx(ref, rel=1e-9) and vb[0] == pytest.approx(ref, rel=1e-9)
+
+
+def test_identical_and_nested_boxes_never_exceed_the_smaller_volume():
+    ea, Ra, ta, _, _, _ = random_pairs(94, 300)
+    for v in both_orders(ea, Ra, ta, ea, Ra, ta):
+        assert np.all(v <= np.prod(ea, axis=1))
+        np.testing.assert_allclose(v, np.prod(ea, axis=1), rtol=1e-12)
+    iou = oriented_box_ious(ea, Ra, ta, ea, Ra, ta)
+    assert np.all(iou <= 1.0)
+    np.testing.assert_allclose(iou, 1.0, rtol=1e-12)
+
+
+def test_empty_boxes_have_iou_zero():
+    assert oriented_box_iou([0, 0, 0], I, [0, 0, 0], [0, 0, 0], I, [0, 0, 0]) == 0.0
+    assert oriented_box_iou([0, 1, 1], I, [0, 0, 0], [1, 1, 1], I, [0, 0, 0]) == 0.0
+
+
+def test_any_one_argument_may_carry_the_batch():
+    ea, Ra, ta, eb, Rb, tb = random_pairs(95, 5)
+    full = oriented_box_intersection_volumes(ea, Ra, ta, eb, Rb, tb)
+    args = [ea, Ra, ta, eb, Rb, tb]
+    for i in range(6):
+        single = [a[0] for a in args]
+        single[i] = args[i]
+        assert len(oriented_box_intersection_volumes(*single)) == 5
+    lone = [a[0] for a in args]
+    assert oriented_box_intersection_volume(*lone) == full[0]
+    assert isinstance(oriented_box_intersection_volume(*lone), float)
+
+
+def test_nearest_rotations_are_proper_rotations():
+    rng = np.random.default_rng(96)
+    M = rng.normal(size=(50, 3, 3))
+    M[:25] = Rotation.random(25, random_state=97).as_matrix() @ np.diag([1.0, 1.0, -1.0])  # reflections
+    R = box_iou._nearest_rotations(M.copy())
+    np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(I, (50, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    Q = Rotation.random(10, random_state=98).as_matrix()
+    np.testing.assert_allclose(box_iou._nearest_rotations(Q.astype(np.float32).astype(np.float64)), Q, atol=1e-6)
+
+
+def test_face_and_edge_tables_describe_the_cube():
+    quad, sides, edge_side = box_iou._face_tables()
+    edges = box_iou._edge_tables()
+    np.testing.assert_array_equal(quad, box_iou._FACE_QUAD)
+    np.testing.assert_array_equal(sides, box_iou._FACE_SIDES)
+    np.testing.assert_array_equal(edge_side, box_iou._EDGE_SIDE)
+    np.testing.assert_array_equal(edges, box_iou._EDGES)
+
+    def normal(plane):
+        n = np.zeros(3)
+        n[plane % 3] = 1.0 if plane < 3 else -1.0
+        return n
+
+    def corners(f):  # face f's corners on the cube [-1, 1]^3
+        k = f % 3
+        a, b = (k + 1) % 3, (k + 2) % 3
+        out = np.tile(normal(f), (4, 1))
+        out[:, a], out[:, b] = quad[f, :, 0], quad[f, :, 1]
+        return out
+
+    for f in range(6):
+        c = corners(f)
+        assert len({tuple(p) for p in c}) == 4 and np.all(np.abs(c) == 1)
+        for e in range(4):  # counter-clockwise about the outward normal
+            assert np.cross(c[(e + 1) % 4] - c[e], c[(e + 2) % 4] - c[(e + 1) % 4]) @ normal(f) > 0
+            side = edge_side[f, e]  # the plane through corners e and e+1
+            for p in (c[e], c[(e + 1) % 4]):
+                assert p @ normal(side) == 1.0
+        assert set(sides[f]) == {p for p in range(6) if p % 3 != f % 3}
+    assert edges.shape == (12, 3)
+    assert len({frozenset(e[:2]) for e in edges}) == 12
+    for left, right, e in edges:
+        c = corners(left)
+        assert c[e] @ normal(right) == 1.0 and c[(e + 1) % 4] @ normal(right) == 1.0
+
+
+def test_symmetry_search_angles():
+    step = np.pi / 36
+    np.testing.assert_allclose(symmetry_search_angles(np.array([1.0, 2.0, 3.0])), np.arange(36) * step)
+    np.testing.assert_allclose(symmetry_search_angles(np.array([1.0, 2.0, 1.0])), np.arange(18) * step)
+    np.testing.assert_allclose(symmetry_search_angles(np.array([1.0, 2.0, 1.0]), 4), [0.0, np.pi / 4])
+    assert len(symmetry_search_angles(np.array([1.0, 2.0, 2.0]))) == 36  # y and z equal: no shortcut
+    assert len(symmetry_search_angles(np.array([1.0, 2.0, 1.000001]))) == 36  # nearly square is not square
+    assert len(symmetry_search_angles(np.array([1e-9, 1.0, 3e-9]))) == 36  # no absolute tolerance
+
+
+def _box(R=I, t=(0.0, 0.0, 1.0), extents=(1.0, 2.0, 3.0)):
+    extents = np.asarray(extents, float)
+    s = float(np.linalg.norm(extents))
+    return SimpleNamespace(rotation=np.asarray(R, float), translation=np.asarray(t, float), scale=s, size=extents / s)
+
+
+def test_symmetric_search_uses_the_given_grid():
+    # Turned 30° about y: on the 5° grid (n = 36), not on the 45° grid (n = 4).
+    g, p = _box(), _box(Rotation.from_euler("y", 30, degrees=True).as_matrix())
+    assert iou_3d(p, g, True) == pytest.approx(1.0, abs=1e-12)
+    assert iou_3d(p, g, True, 4) < 0.9
+    assert iou_3d_matrix([p], [g], True, 4)[0, 0] == pytest.approx(iou_3d(p, g, True, 4), abs=1e-12)
+    assert iou_3d_pairs([p], [g], [True], 4)[0] == pytest.approx(iou_3d(p, g, True, 4), abs=1e-12)
+
+
+def test_elongated_boxes_far_apart_along_their_length_still_overlap():
+    # Centres 0.9 apart, each box 1 long: overlap 0.1 along x (the bounding-sphere shortcut must
+    # use the half diagonals).
+    g, p = _box(extents=(1.0, 0.01, 0.01)), _box(t=(0.9, 0.0, 1.0), extents=(1.0, 0.01, 0.01))
+    assert iou_3d(p, g, False) == pytest.approx(0.1 / 1.9, rel=1e-9)
+    assert iou_3d_matrix([p], [g], False)[0, 0] == pytest.approx(0.1 / 1.9, rel=1e-9)
+
+
+def test_pairs_need_as_many_predictions_as_ground_truths():
+    with pytest.raises(ValueError, match="as many predictions as ground truths, got 2 and 1"):
+        iou_3d_pairs([_box(), _box()], [_box()], False)
