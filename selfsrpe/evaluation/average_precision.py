@@ -302,6 +302,8 @@ class AveragePrecisionResult:
         mean_iou_ap, mean_legacy_iou_ap (T,), mean_pose_ap (D, S): means over ``categories``.
         num_ground_truth, num_predictions: per category; num_pose_ground_truth: ground truths
             matched at the pose pre-match IoU (the pose-AP recall denominator).
+        protocol: "corrected" or "nocs" (:data:`PROTOCOLS`). Under "nocs" ``categories`` are all six
+            NOCS categories, and ``iou_aps`` are the legacy-IoU APs (``legacy_iou_aps`` the same).
     """
 
     categories: tuple[str, ...]

@@ -135,5 +135,6 @@ def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
     (out_dir / "metrics.md").write_text(headline_markdown(metrics))
     thresholds, curves = result.curves()
-    plot_ap_curves(thresholds, curves, out_dir / "map_curves.png", f"{estimator.name} on {data_dir.name}")
+    plot_ap_curves(thresholds, curves, out_dir / "map_curves.png",
+                   f"{estimator.name} on {data_dir.name} ({protocol} protocol)")
     return EvaluationResult(metrics, out_dir)
