@@ -172,6 +172,21 @@ def test_turned_boxes_touching_by_an_edge_or_a_vertex_have_zero_volume():
         assert va[0] == pytest.approx(ref, rel=1e-9) and vb[0] == pytest.approx(ref, rel=1e-9)
 
 
+def test_a_vertex_poking_into_a_face_gives_a_tiny_non_negative_volume():
+    # A turned box's lowest corner 1e-12 .. 1e-6 deep into A's +x face: the divergence-theorem sum
+    # cancels to rounding, which must not come out negative.
+    rng = np.random.default_rng(65)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    for i in range(100):
+        R = Rotation.random(random_state=1000 + i).as_matrix()
+        e = rng.uniform(0.05, 0.2, 3)
+        corners = signs * e / 2 @ R.T
+        depth = 10.0 ** rng.uniform(-12, -6)
+        t = np.array([0.1, 0.01, -0.02]) - corners[np.argmin(corners[:, 0])] - [depth, 0, 0]
+        for v in both_orders([0.2, 0.2, 0.2], I, [0, 0, 0], e, R, t):
+            assert 0.0 <= v[0] <= depth * 0.04
+
+
 def test_nested_boxes_give_the_inner_volume_in_either_order():
     rng = np.random.default_rng(61)
     K = 40
@@ -186,6 +201,7 @@ def test_nested_boxes_give_the_inner_volume_in_either_order():
     va, vb = both_orders(inner, Ri, ti, outer, Ro, to)
     np.testing.assert_allclose(va, np.prod(inner, axis=1), rtol=1e-12)
     np.testing.assert_allclose(vb, np.prod(inner, axis=1), rtol=1e-12)
+    assert np.all(va <= np.prod(inner, axis=1)) and np.all(vb <= np.prod(inner, axis=1))  # not one rounding over
     # Nested with one shared face plane (inner flush with the outer's +y face, same orientation).
     ea, eb = np.array([0.3, 0.3, 0.3]), np.array([0.1, 0.2, 0.1])
     case = (ea, Ro[0], to[0], eb, Ro[0], to[0] + Ro[0] @ [0.02, 0.05, -0.01])
@@ -241,12 +257,14 @@ def test_perturbed_contacts_stay_within_the_tolerance_slab():
 def test_tolerance_is_per_pair_in_a_batch():
     # A 1e-7 overlap of unit boxes is a volume, even beside a pair of 100 m boxes (whose coincidence
     # tolerance is 5e-7) in the same call.
-    ea = np.array([[1.0, 1, 1], [100.0, 100, 100]])
-    eb = np.array([[0.5, 0.5, 0.5], [100.0, 100, 100]])
-    tb = np.array([[0.75 - 1e-7, 0, 0], [10.0, 0, 0]])
-    for v in both_orders(ea, np.stack([I, I]), np.zeros((2, 3)), eb, np.stack([I, I]), tb):
+    # A pair in face contact (volume 0) in the same call leaves the others alone.
+    ea = np.array([[1.0, 1, 1], [100.0, 100, 100], [1.0, 1, 1]])
+    eb = np.array([[0.5, 0.5, 0.5], [100.0, 100, 100], [0.5, 0.5, 0.5]])
+    tb = np.array([[0.75 - 1e-7, 0, 0], [10.0, 0, 0], [0.75, 0, 0]])
+    for v in both_orders(ea, np.stack([I, I, I]), np.zeros((3, 3)), eb, np.stack([I, I, I]), tb):
         assert v[0] == pytest.approx(0.25e-7, rel=1e-3)
         assert v[1] == pytest.approx(90 * 100 * 100, rel=1e-12)
+        assert v[2] == 0.0
 
 
 def test_flush_faces_of_differently_indexed_planes_agree_with_the_reference():
@@ -306,6 +324,10 @@ def test_nearest_rotations_are_proper_rotations():
     R = box_iou._nearest_rotations(M.copy())
     np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(I, (50, 3, 3)), atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    # The nearest one (Frobenius), as scipy's Kabsch solution has it: align M's columns to the axes.
+    for m in M[25:]:  # generic: about half of them improper (det < 0)
+        np.testing.assert_allclose(box_iou._nearest_rotations(m[None].copy())[0],
+                                   Rotation.align_vectors(m.T, I)[0].as_matrix(), atol=1e-9)
     Q = Rotation.random(10, random_state=98).as_matrix()
     np.testing.assert_allclose(box_iou._nearest_rotations(Q.astype(np.float32).astype(np.float64)), Q, atol=1e-6)
 
