@@ -1,11 +1,18 @@
 #!/usr/bin/env bash
 # Mutation testing of selfsrpe/evaluation/ with mutmut (pinned in requirements.lock through the
 # `dev` extra; configuration in pyproject.toml's [tool.mutmut]): every mutant of the evaluation code
-# is run against the fast metric tests only (tests/selfsrpe/test_metrics.py, test_box_iou.py and,
-# where present, test_nocs_reference.py and test_average_precision*.py), then the score and the
+# is run against the fast metric tests only (tests/selfsrpe/test_metrics.py, test_box_iou.py,
+# test_nocs_reference.py, test_average_precision*.py, test_errors.py, test_legacy_nocs_iou.py,
+# test_boxes.py), then the score and the
 # surviving mutants are printed.
 #
-#   bash scripts/mutation_test.sh                         # all of selfsrpe/evaluation/
+# Mutated: the metric modules (average_precision, box_iou, boxes, errors, legacy_nocs_iou; the
+# [tool.mutmut] only_mutate list). runner.py, report.py, figures.py and provenance.py are
+# orchestration, reports and plots: they are covered by the end-to-end tests
+# (tests/selfsrpe/test_evaluation.py generates a small dataset: 23 s a run, so 776 mutants would
+# take about 2.5 h on 2 workers), not by mutation testing.
+#
+#   bash scripts/mutation_test.sh                         # all the metric modules
 #   bash scripts/mutation_test.sh box_iou errors          # only the mutants of these modules
 #   MUTMUT_JOBS=4 bash scripts/mutation_test.sh           # workers (default 2)
 #   .venv/bin/mutmut show NAME                            # the diff of one mutant
