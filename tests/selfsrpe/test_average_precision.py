@@ -187,3 +187,82 @@ def test_nocs_recall_is_float32_as_in_the_references():
     tp, scores = np.array([True]), np.array([0.5])
     assert average_precision(tp, scores, 3, "reference") == float(np.float32(1 / 3)) != 1 / 3
     assert average_precision(tp, scores, 3, "stable") == 1 / 3
+
+
+# ------------------------------------------------------------ survivors of the mutation run (issue 9, item 4)
+# Ties among more than 16 values: NumPy's default sort is then not stable (below 16 it is an
+# insertion sort, stable by accident), so these tell the stable rule from the default sort.
+_K = np.arange(100)
+_TWO_LEVELS = np.where(_K % 5 == 0, 3.0, 1.0)  # 20 equal high values at 0, 5, ..., 95
+
+
+def test_descending_order_is_stable_by_default_on_many_ties():
+    expected = np.concatenate([_K[_K % 5 == 0], _K[_K % 5 != 0]])  # the 3s in index order, then the 1s
+    np.testing.assert_array_equal(descending_order(_TWO_LEVELS), expected)
+    np.testing.assert_array_equal(descending_order(_TWO_LEVELS, "stable"), expected)
+
+
+def test_overlap_matching_visits_the_later_of_many_tied_ground_truths_first():
+    # One prediction, 100 ground truths; the best IoU 0.7 is shared by indices 0, 5, ..., 95.
+    overlaps = np.where(_K % 5 == 0, 0.7, 0.2)[None, :]
+    np.testing.assert_allclose(overlaps[0, :6], [0.7, 0.2, 0.2, 0.2, 0.2, 0.7])
+    pred_match, gt_match = ap.match_by_overlap(overlaps, np.array([0.5]))
+    np.testing.assert_array_equal(pred_match, [[95]])
+    pred_match, _ = ap.match_by_overlap(overlaps, np.array([0.5]), "reference")
+    np.testing.assert_array_equal(pred_match, [[np.argsort(overlaps[0])[::-1][0]]])  # NOCS's own rule
+
+
+def test_pose_matching_takes_many_tied_ground_truths_in_index_order():
+    # Five predictions with the same errors to 100 ground truths: 2° at indices not divisible by
+    # 5, 7° at the others, 0 cm. In score order each takes the next unmatched smallest sum.
+    rot = np.tile(np.where(_K % 5 == 0, 7.0, 2.0), (5, 1))
+    pred_match, _ = ap.match_by_pose_error(rot, np.zeros_like(rot), np.array([10.0]), np.array([5.0]))
+    np.testing.assert_array_equal(pred_match[0, 0], [1, 2, 3, 4, 6])
+
+
+def test_a_matched_prediction_or_ground_truth_is_not_matched_again():
+    # Partner index 0 is a match (only -1 is "unmatched"): prediction 0 takes ground truth 0 and
+    # not also ground truth 1; ground truth 0, taken by prediction 0, is not taken by prediction 1.
+    pred_match, gt_match = ap.match_by_overlap(np.array([[0.9, 0.8]]), np.array([0.5]))
+    np.testing.assert_array_equal(pred_match, [[0]])
+    np.testing.assert_array_equal(gt_match, [[0, -1]])
+    pose_pred, pose_gt = ap.match_by_pose_error(np.ones((2, 1)), np.ones((2, 1)), np.array([5.0]), np.array([5.0]))
+    np.testing.assert_array_equal(pose_pred, [[[0, -1]]])
+    np.testing.assert_array_equal(pose_gt, [[[0]]])
+    for match in (pred_match, gt_match, pose_pred, pose_gt):
+        assert np.issubdtype(match.dtype, np.integer)  # partner indices, usable as indices
+
+
+def test_overlap_matching_without_thresholds_matches_nothing():
+    pred_match, gt_match = ap.match_by_overlap(np.array([[0.9, 0.8]]), np.zeros(0))
+    assert pred_match.shape == (0, 1) and gt_match.shape == (0, 2)
+
+
+def _hand_result() -> ap.AveragePrecisionResult:
+    table = np.array([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6], [0.7, 0.8, 0.9]])  # (D, S) = (3, 3)
+    return ap.AveragePrecisionResult(
+        categories=("mug",), unscored_categories=(), iou_thresholds=np.array([0.0, 0.5, 1.0]),
+        degree_thresholds=np.array([0.0, 5.0, 360.0]), shift_thresholds_cm=np.array([0.0, 2.0, 100.0]),
+        iou_aps={"mug": np.array([0.9, 0.5, 0.1])}, legacy_iou_aps={"mug": np.array([0.8, 0.4, 0.0])},
+        pose_aps={"mug": table}, mean_iou_ap=np.array([0.6, 0.3, 0.2]),
+        mean_legacy_iou_ap=np.array([0.7, 0.35, 0.05]), mean_pose_ap=table / 2,
+        num_ground_truth={"mug": 1}, num_predictions={"mug": 1}, num_pose_ground_truth={"mug": 1})
+
+
+def test_curves_are_the_tables_in_percent_by_hand():
+    thresholds, curves = _hand_result().curves()
+    np.testing.assert_array_equal(thresholds["rotation"], [0.0, 5.0])
+    np.testing.assert_array_equal(thresholds["translation"], [0.0, 2.0])
+    # rotation: the last column (any translation) without its "any" row; translation: the last row.
+    np.testing.assert_allclose(curves["mug"]["iou"], [90.0, 50.0, 10.0])
+    np.testing.assert_allclose(curves["mug"]["rotation"], [30.0, 60.0])
+    np.testing.assert_allclose(curves["mug"]["translation"], [70.0, 80.0])
+    np.testing.assert_allclose(curves["mean"]["iou"], [60.0, 30.0, 20.0])
+    np.testing.assert_allclose(curves["mean"]["rotation"], [15.0, 30.0])
+    np.testing.assert_allclose(curves["mean"]["translation"], [35.0, 40.0])
+
+
+def test_iou_ap_reads_the_legacy_rows_of_categories_and_mean():
+    result = _hand_result()
+    assert result.iou_ap("mug", 0.5) == 0.5 and result.iou_ap("mug", 0.5, legacy=True) == 0.4
+    assert result.iou_ap("mean", 0.5) == 0.3 and result.iou_ap("mean", 0.5, legacy=True) == 0.35
