@@ -266,3 +266,104 @@ def test_iou_ap_reads_the_legacy_rows_of_categories_and_mean():
     result = _hand_result()
     assert result.iou_ap("mug", 0.5) == 0.5 and result.iou_ap("mug", 0.5, legacy=True) == 0.4
     assert result.iou_ap("mean", 0.5) == 0.3 and result.iou_ap("mean", 0.5, legacy=True) == 0.35
+
+
+def _box(cls, t, score=None, R=None, sym=False):
+    R = np.eye(3) if R is None else R
+    size = np.array([0.6, 0.5, 0.62])
+    if score is None:
+        return GroundTruthBox("mug", R, np.asarray(t, dtype=float), 0.2, size, sym)
+    return PredictedBox("mug", R, np.asarray(t, dtype=float), 0.2, size, score)
+
+
+def test_pose_prematch_with_the_legacy_iou_and_pose_ap_0_without_prematched_ground_truth():
+    # 20 cm along z: exact IoU 0, legacy NOCS IoU 0.21 (> 0.1). Pose error 0°, 20 cm.
+    R = random_rotation(3)
+    g = GroundTruthBox("camera", R, np.array([0.02, -0.01, 0.9]), 0.3, np.array([0.6, 0.5, 0.62]))
+    p = PredictedBox("camera", R, g.translation + [0.0, 0.0, 0.2], 0.3, g.size.copy(), 0.9)
+    exact = evaluate([[g]], [[p]])
+    assert exact.iou_ap("camera", 0.1) == 0.0 and exact.iou_ap("camera", 0.1, legacy=True) == 1.0
+    assert exact.num_pose_ground_truth["camera"] == 0
+    assert exact.pose_ap("camera", 360, 100) == 0.0  # documented 0, not NaN
+    legacy = evaluate([[g]], [[p]], prematch_with_legacy_iou=True)
+    assert legacy.num_pose_ground_truth["camera"] == 1
+    assert legacy.pose_ap("camera", 360, 100) == 1.0 and legacy.pose_ap("camera", 10, 10) == 0.0
+    assert legacy.iou_ap("camera", 0.1) == 0.0  # the IoU APs do not change
+
+
+def test_several_images_and_groups_by_hand():
+    # True positives are exact copies of a ground truth (IoU 1); the others lie 0.5 m or more from
+    # every box of their image. In score order: .9 TP, .8 FP, .7 TP, .6 FP, .5 TP over 4 ground
+    # truths: AP = (1 + 2/3 + 3/5) / 4.
+    gts = [[_box("mug", [0, 0, 1])], [_box("mug", [0.5, 0, 1]), _box("mug", [-0.5, 0, 1])], [_box("mug", [0, -0.5, 1])]]
+    preds = [[_box("mug", [0, 0, 1], 0.9), _box("mug", [1, 0, 1], 0.8)],
+             [_box("mug", [0, 1, 1], 0.6), _box("mug", [-0.5, 0, 1], 0.7)],
+             [_box("mug", [0, -0.5, 1], 0.5)]]
+    r = evaluate(gts, preds)
+    assert r.num_predictions["mug"] == 5 and r.num_ground_truth["mug"] == 4
+    assert r.iou_ap("mug", 0.5) == pytest.approx((1 + 2 / 3 + 3 / 5) / 4, abs=1e-12)
+    assert r.pose_ap("mug", 5, 2) == pytest.approx(1.0)  # the 3 pre-matched pairs, all perfect
+
+
+def test_tied_scores_keep_the_estimators_order_in_the_corrected_protocol():
+    # 20 predictions with one score; only the first is a copy of the ground truth: ranked first.
+    preds = [_box("mug", [0, 0, 1], 0.5)] + [_box("mug", [k + 1.0, 0, 1], 0.5) for k in range(19)]
+    r = evaluate([[_box("mug", [0, 0, 1])]], [preds])
+    assert r.iou_ap("mug", 0.5) == 1.0
+
+
+def test_scored_unscored_and_default_categories():
+    r = evaluate([[_box("mug", [0, 0, 1])]], [[_box("mug", [0, 0, 1], 0.9),
+                                               PredictedBox("bowl", np.eye(3), np.ones(3), 0.2, np.ones(3) / 3, 0.5)]],
+                 categories=["mug", "bowl", "can"])
+    assert r.categories == ("mug",) and r.unscored_categories == ("bowl",)
+    assert r.protocol == "corrected" and r.iou_pose_threshold == 0.1
+    widget = GroundTruthBox("widget", np.eye(3), np.array([0.0, 0, 1]), 0.2, np.ones(3) / 3)
+    r = evaluate([[widget, _box("mug", [1, 0, 1])]], [[]])
+    assert r.categories == ("mug", "widget")  # NOCS categories first, then the others
+    assert evaluate([[]], [[]], protocol="nocs").protocol == "nocs"
+
+
+def test_no_ground_truth_at_all_gives_nan_means_of_the_grid_shapes():
+    r = evaluate([[]], [[_box("mug", [0, 0, 1], 0.9)]])
+    assert r.categories == () and r.unscored_categories == ("mug",)
+    assert r.mean_iou_ap.shape == (101,) and r.mean_legacy_iou_ap.shape == (101,)
+    assert r.mean_pose_ap.shape == (62, 12)
+    assert np.all(np.isnan(r.mean_iou_ap)) and np.all(np.isnan(r.mean_legacy_iou_ap)) and np.all(np.isnan(r.mean_pose_ap))
+
+
+def test_mismatched_image_counts_are_named():
+    with pytest.raises(ValueError, match=r"ground_truth has 1 images but predictions has 2; give one \(possibly empty\) list"):
+        evaluate([[]], [[], []])
+
+
+def test_nocs_protocol_uses_the_symmetry_flag_for_the_legacy_iou_and_the_rotation_error():
+    # A y-symmetric ground truth and the prediction turned by -90° about its y axis: the legacy loop's
+    # turn 5 (90°) restores it, and the rotation error about y is 0.
+    g = _box("mug", [0.05, 0.02, 0.8], sym=True)
+    p = _box("mug", [0.05, 0.02, 0.8], 0.9, R=rotation_about_y(-np.pi / 2))
+    r = evaluate([[g]], [[p]], protocol="nocs")
+    assert r.iou_ap("mug", 0.75) == 1.0
+    assert r.pose_ap("mug", 5, 2) == 1.0
+
+
+def _nocs_compute_ap_from_matches_scores(pred_match, pred_scores, num_gt):
+    """NOCS utils.py ``compute_ap_from_matches_scores``, transcribed (the test's oracle)."""
+    order = np.argsort(pred_scores)[::-1]
+    pred_match = pred_match[order]
+    precisions = np.cumsum(pred_match > -1) / (np.arange(len(pred_match)) + 1)
+    recalls = np.cumsum(pred_match > -1).astype(np.float32) / num_gt
+    precisions = np.concatenate([[0], precisions, [0]])
+    recalls = np.concatenate([[0], recalls, [1]])
+    for i in range(len(precisions) - 2, -1, -1):
+        precisions[i] = np.maximum(precisions[i], precisions[i + 1])
+    indices = np.where(recalls[:-1] != recalls[1:])[0] + 1
+    return np.sum((recalls[indices] - recalls[indices - 1]) * precisions[indices])
+
+
+def test_average_precision_per_threshold_row_and_reference_ties_match_nocs():
+    rng = np.random.default_rng(7)
+    scores = np.round(rng.uniform(0, 1, 60), 1)  # many ties among 60 values
+    tp = rng.uniform(size=(3, 60)) < [[0.2], [0.5], [0.8]]
+    expected = [_nocs_compute_ap_from_matches_scores(np.where(row, 0, -1), scores, 50) for row in tp]
+    np.testing.assert_allclose(average_precision(tp, scores, 50, "reference"), expected, rtol=1e-6, atol=1e-12)
