@@ -218,6 +218,20 @@ def test_pose_matching_takes_many_tied_ground_truths_in_index_order():
     rot = np.tile(np.where(_K % 5 == 0, 7.0, 2.0), (5, 1))
     pred_match, _ = ap.match_by_pose_error(rot, np.zeros_like(rot), np.array([10.0]), np.array([5.0]))
     np.testing.assert_array_equal(pred_match[0, 0], [1, 2, 3, 4, 6])
+    pred_match, _ = ap.match_by_pose_error(rot, np.zeros_like(rot), np.array([10.0]), np.array([5.0]), "reference")
+    np.testing.assert_array_equal(pred_match[0, 0], np.argsort(rot[0])[:5])  # NOCS's own rule
+
+
+@pytest.mark.parametrize("ties", TIES)
+def test_overlap_matching_falls_back_to_the_second_best_ground_truth(ties):
+    pred_match, gt_match = ap.match_by_overlap(np.array([[0.9, 0.2], [0.9, 0.6]]), np.array([0.5]), ties)
+    np.testing.assert_array_equal(pred_match, [[0, 1]])
+    np.testing.assert_array_equal(gt_match, [[0, 1]])
+
+
+def test_the_pose_prematch_threshold_is_recorded():
+    g = _box("mug", [0, 0, 1])
+    assert evaluate([[g]], [[_box("mug", [0, 0, 1], 0.9)]], iou_pose_threshold=0.25).iou_pose_threshold == 0.25
 
 
 def test_a_matched_prediction_or_ground_truth_is_not_matched_again():
@@ -293,15 +307,15 @@ def test_pose_prematch_with_the_legacy_iou_and_pose_ap_0_without_prematched_grou
 
 def test_several_images_and_groups_by_hand():
     # True positives are exact copies of a ground truth (IoU 1); the others lie 0.5 m or more from
-    # every box of their image. In score order: .9 TP, .8 FP, .7 TP, .6 FP, .5 TP over 4 ground
-    # truths: AP = (1 + 2/3 + 3/5) / 4.
+    # every box of their image. In score order: .95 TP, .9 TP, .8 FP, .7 TP, .6 FP over 4 ground
+    # truths: AP = (1 + 1 + 3/4) / 4.
     gts = [[_box("mug", [0, 0, 1])], [_box("mug", [0.5, 0, 1]), _box("mug", [-0.5, 0, 1])], [_box("mug", [0, -0.5, 1])]]
     preds = [[_box("mug", [0, 0, 1], 0.9), _box("mug", [1, 0, 1], 0.8)],
              [_box("mug", [0, 1, 1], 0.6), _box("mug", [-0.5, 0, 1], 0.7)],
-             [_box("mug", [0, -0.5, 1], 0.5)]]
+             [_box("mug", [0, -0.5, 1], 0.95)]]
     r = evaluate(gts, preds)
     assert r.num_predictions["mug"] == 5 and r.num_ground_truth["mug"] == 4
-    assert r.iou_ap("mug", 0.5) == pytest.approx((1 + 2 / 3 + 3 / 5) / 4, abs=1e-12)
+    assert r.iou_ap("mug", 0.5) == pytest.approx((1 + 1 + 3 / 4) / 4, abs=1e-12)
     assert r.pose_ap("mug", 5, 2) == pytest.approx(1.0)  # the 3 pre-matched pairs, all perfect
 
 
