@@ -25,6 +25,14 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export PYOPENGL_PLATFORM=egl
 
+# test_nocs_reference.py reads its golden fixtures from shared/ or ../shared beside the repository
+# root; inside mutants/ that root is mutants/, so link the fixtures there (else those tests skip).
+for shared in ../shared shared; do
+    if [ -d "$shared/fixtures/nocs_reference" ] && [ ! -e mutants/shared ]; then
+        mkdir -p mutants && ln -s "$(cd "$shared" && pwd)" mutants/shared
+    fi
+done
+
 names=()
 for module in "$@"; do names+=("selfsrpe.evaluation.${module%.py}.*"); done
 jobs=${MUTMUT_JOBS:-2}

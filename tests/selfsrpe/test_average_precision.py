@@ -381,3 +381,9 @@ def test_average_precision_per_threshold_row_and_reference_ties_match_nocs():
     tp = rng.uniform(size=(3, 60)) < [[0.2], [0.5], [0.8]]
     expected = [_nocs_compute_ap_from_matches_scores(np.where(row, 0, -1), scores, 50) for row in tp]
     np.testing.assert_allclose(average_precision(tp, scores, 50, "reference"), expected, rtol=1e-6, atol=1e-12)
+
+
+def test_average_precision_without_ground_truth_is_nan_even_without_predictions():
+    # The documented "stable" value without ground truth: NaN, before the "no predictions: 0" rule.
+    assert np.isnan(average_precision(np.zeros(0, dtype=bool), np.zeros(0), 0))
+    assert average_precision(np.zeros(0, dtype=bool), np.zeros(0), 0, "reference") == 0.0
