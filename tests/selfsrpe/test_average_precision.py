@@ -387,3 +387,14 @@ def test_average_precision_without_ground_truth_is_nan_even_without_predictions(
     # The documented "stable" value without ground truth: NaN, before the "no predictions: 0" rule.
     assert np.isnan(average_precision(np.zeros(0, dtype=bool), np.zeros(0), 0))
     assert average_precision(np.zeros(0, dtype=bool), np.zeros(0), 0, "reference") == 0.0
+
+
+def test_symmetry_rotations_reach_the_exact_iou():
+    # A y-symmetric ground truth, the prediction turned by 90° about y: the default grid k*pi/36
+    # holds pi/2 (IoU 1); with one turn (0 only) the extents (0.6, 0.5, 0.62) meet (0.62, 0.5, 0.6):
+    # IoU = 0.6*0.5*0.6 / (2*0.6*0.5*0.62 - 0.6*0.5*0.6) = 0.9375.
+    g = _box("mug", [0.05, 0.02, 0.8], sym=True)
+    p = _box("mug", [0.05, 0.02, 0.8], 0.9, R=rotation_about_y(np.pi / 2))
+    assert evaluate([[g]], [[p]]).iou_ap("mug", 0.95) == 1.0
+    one_turn = evaluate([[g]], [[p]], symmetry_rotations=1)
+    assert one_turn.iou_ap("mug", 0.93) == 1.0 and one_turn.iou_ap("mug", 0.94) == 0.0
