@@ -398,3 +398,13 @@ def test_symmetry_rotations_reach_the_exact_iou():
     assert evaluate([[g]], [[p]]).iou_ap("mug", 0.95) == 1.0
     one_turn = evaluate([[g]], [[p]], symmetry_rotations=1)
     assert one_turn.iou_ap("mug", 0.93) == 1.0 and one_turn.iou_ap("mug", 0.94) == 0.0
+
+
+def test_nocs_protocol_reverses_two_tied_scores_twice():
+    # NOCS ranks by np.argsort(scores)[::-1]: of two tied predictions the later comes first, once
+    # within the image and once over the set, which restores the estimator's order: the copy of
+    # the ground truth (given first) ranks first, AP 1 (0.5 if it were reversed only once).
+    # (The other is at legacy IoU 0: 1 m to the side would still give the legacy IoU 0.64.)
+    preds = [_box("mug", [0, 0, 1], 0.5), _box("mug", [2, 2, 4], 0.5)]
+    r = evaluate([[_box("mug", [0, 0, 1])]], [preds], protocol="nocs")
+    assert r.iou_ap("mug", 0.5) == 1.0
