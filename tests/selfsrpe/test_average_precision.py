@@ -408,3 +408,127 @@ def test_nocs_protocol_reverses_two_tied_scores_twice():
     preds = [_box("mug", [0, 0, 1], 0.5), _box("mug", [2, 2, 4], 0.5)]
     r = evaluate([[_box("mug", [0, 0, 1])]], [preds], protocol="nocs")
     assert r.iou_ap("mug", 0.5) == 1.0
+
+
+# Ties among 17 ground truths of one image and category (more than 16, where NumPy's default sort is
+# not an insertion sort), in scenes where the legacy IoU cannot tell the boxes apart: cubes with
+# extents 0.2 m and identity rotation centred at (x, -0.5, 1) for |x| < 0.05. Every corner then has
+# z > x > y, so the legacy per-corner max and min over (x, y, z) are its z and y (README point 5 of
+# the fixtures): moving a box along x leaves its legacy IoU with every other box unchanged, bit for
+# bit (identical boxes: inter = union, IoU exactly 1). The translation error still sees the move.
+_CUBE = np.ones(3) / np.sqrt(3.0)  # NOCS extents of a cube (unit diagonal); scale 0.2 * sqrt(3)
+
+
+def _cube(x, score=None, scale=1.0):
+    t = np.array([x, -0.5, 1.0])
+    if score is None:
+        return GroundTruthBox("camera", np.eye(3), t, scale * 0.2 * np.sqrt(3.0), _CUBE.copy())
+    return PredictedBox("camera", np.eye(3), t, scale * 0.2 * np.sqrt(3.0), _CUBE.copy(), score)
+
+
+def _pose_tie_scene():
+    """17 ground truths, 17 predictions; returns (gts, preds, s, f): the stable and the reference
+    (NOCS ``np.argsort(sum_degree_shift)[0]``) choice of the first prediction among its tied
+    candidates, the ground truths 2..5.
+
+    Every pair has a large IoU (exact: >= 0.13 / 0.27; legacy: 1), so the 17 predictions take the 17
+    ground truths at IoU 0.1 whatever the order: all enter the pose matching. Prediction 0 sits at
+    x = 0; its errors (0° everywhere) are 3 cm to ground truths 2..5 (at x = ±0.03) and 4 cm to the
+    others (x = 0.04). The tied ground truth the reference takes first, f, is put at x = -0.03, where
+    predictions 1..16 sit; the other tied ones at +0.03 (6 cm from them, 7 cm for the others).
+    """
+    row = np.full(17, 4.0)
+    row[2:6] = 3.0  # prediction 0's degree + cm sums, by hand
+    s = 2  # stable: the first of the tied sums
+    f = int(np.argsort(row)[0])  # NOCS compute_match_from_degree_cm: np.argsort(sum_degree_shift)
+    xs = np.where(row == 3.0, 0.03, 0.04)
+    xs[f] = -0.03
+    gts = [_cube(x) for x in xs]
+    preds = [_cube(0.0, 1.0)] + [_cube(-0.03, 0.9 - 0.01 * k) for k in range(16)]
+    return gts, preds, s, f
+
+
+def test_pose_ties_among_17_candidates_follow_each_protocols_rule():
+    # At 5°5cm prediction 0 takes a tied ground truth. If it takes f, predictions 1..16 find none
+    # within 5 cm: one hit over 17 ground truths, AP 1/17. If it takes another, prediction 1 takes f:
+    # AP 2/17. corrected: the stable rule takes s = 2; nocs: the reference's argsort, f.
+    gts, preds, s, f = _pose_tie_scene()
+    corrected = evaluate([gts], [preds])
+    nocs = evaluate([gts], [preds], protocol="nocs")
+    assert corrected.num_pose_ground_truth["camera"] == nocs.num_pose_ground_truth["camera"] == 17
+    assert corrected.pose_ap("camera", 5, 5) == pytest.approx((1 if f == s else 2) / 17, abs=1e-7)
+    assert nocs.pose_ap("camera", 5, 5) == pytest.approx(1 / 17, abs=1e-7)
+    # at 10 cm everything is within reach: 17 hits in either order
+    assert corrected.pose_ap("camera", 5, 10) == pytest.approx(1.0)
+    assert nocs.pose_ap("camera", 5, 10) == pytest.approx(1.0)
+
+
+def test_this_numpy_breaks_the_pose_tie_unstably():
+    # (So that the test above tells the two rules apart here; on a build whose default sort keeps
+    # these ties in order it still holds, with both protocols at 1/17.)
+    _, _, s, f = _pose_tie_scene()
+    if f == s:
+        pytest.skip("this NumPy build sorts these 17 values stably")
+    assert f != s
+
+
+def test_iou_ties_among_17_ground_truths_follow_the_reference_order_under_nocs():
+    # One prediction at x = 0; ground truths 0..2 are cubes of its size (legacy IoU exactly 1, tied),
+    # 3..16 are 0.9 times smaller (a lower IoU). NOCS compute_3d_matches visits the ground truths in
+    # np.argsort(overlaps[i])[::-1] order (overlaps in float32) and takes the first above the
+    # threshold: that one (f) is put at x = 0, the two other tied ones at x = 0.04. The pose
+    # pre-match keeps the taken ground truth only: error 0 cm (pose AP 1 at 5°2cm) if it is f,
+    # 4 cm (AP 0) otherwise; the stable order would take ground truth 2.
+    from selfsrpe.evaluation.legacy_nocs_iou import iou_3d_legacy_nocs_matrix
+
+    gts = [_cube(0.04 if j < 3 else 0.0, scale=1.0 if j < 3 else 0.9) for j in range(17)]
+    pred = _cube(0.0, 1.0)
+    overlaps = iou_3d_legacy_nocs_matrix([pred], gts, np.zeros(17, dtype=bool)).astype(np.float32)[0]
+    assert overlaps[:3].tolist() == [1.0, 1.0, 1.0] and (overlaps[3:] < 1.0).all()
+    f = int(np.argsort(overlaps)[::-1][0])
+    gts[f] = _cube(0.0)
+    r = evaluate([gts], [[pred]], protocol="nocs")
+    assert r.num_pose_ground_truth["camera"] == 1
+    assert r.pose_ap("camera", 5, 2) == 1.0
+    assert r.pose_ap("camera", 5, 5) == 1.0
+
+
+def _legacy_copy_at(target):
+    """A ground truth and a concentric, larger prediction (same rotation) whose legacy IoU is
+    ``target`` to about 1e-15 (bisection on the prediction's scale, 1 to 10 times the ground
+    truth's, over which the legacy IoU falls from 1 to 0.006)."""
+    from selfsrpe.evaluation.legacy_nocs_iou import iou_3d_legacy_nocs
+
+    g = _cube(0.0)
+    lo, hi = 1.0, 10.0
+    for _ in range(100):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if iou_3d_legacy_nocs(_cube(0.0, 1.0, mid), g, False) > target else (lo, mid)
+    p = _cube(0.0, 1.0, lo)
+    return g, p, iou_3d_legacy_nocs(p, g, False)
+
+
+def test_nocs_protocol_stores_the_legacy_iou_in_float32_at_a_threshold_float32_holds():
+    # float64 IoU 0.5 + 1e-8 is above 0.5 but rounds to 0.5 in float32 (the step there is 2^-24):
+    # the references' float32 overlaps do not pass 0.5 (fixtures README point 4, set D06), the
+    # corrected protocol's float64 legacy IoU does.
+    g, p, iou = _legacy_copy_at(0.5 + 1e-8)
+    assert 0.5 < iou < 0.5 + 2.0 ** -25 and np.float32(iou) == 0.5
+    nocs = evaluate([[g]], [[p]], protocol="nocs")
+    assert nocs.iou_ap("camera", 0.5) == 0.0 and nocs.iou_ap("camera", 0.49) == 1.0
+    assert evaluate([[g]], [[p]]).iou_ap("camera", 0.5, legacy=True) == 1.0
+
+
+def test_nocs_protocol_compares_with_float32_thresholds_at_0_1():
+    # float64 IoU 0.1 + 1e-9 rounds to float32(0.1) = 0.10000000149: compared with the threshold in
+    # float32 too (the documented rule: NumPy 2 casts the Python-float threshold, the fixtures'
+    # primary configuration), it does not pass 0.1; the pose pre-match at 0.1 keeps nothing. In
+    # float64 (IoU or threshold) it passes.
+    g, p, iou = _legacy_copy_at(0.1 + 1e-9)
+    assert 0.1 < iou and np.float32(iou) == np.float32(0.1)
+    nocs = evaluate([[g]], [[p]], protocol="nocs")
+    assert nocs.iou_ap("camera", 0.1) == 0.0 and nocs.iou_ap("camera", 0.09) == 1.0
+    assert nocs.num_pose_ground_truth["camera"] == 0
+    corrected = evaluate([[g]], [[p]], prematch_with_legacy_iou=True)
+    assert corrected.iou_ap("camera", 0.1, legacy=True) == 1.0
+    assert corrected.num_pose_ground_truth["camera"] == 1
