@@ -431,7 +431,8 @@ def _pose_tie_scene():
     (NOCS ``np.argsort(sum_degree_shift)[0]``) choice of the first prediction among its tied
     candidates, the ground truths 2..5.
 
-    Every pair has a large IoU (exact: >= 0.13 / 0.27; legacy: 1), so the 17 predictions take the 17
+    Every pair has a large IoU (exact: (0.2 - d) / (0.2 + d) >= 0.48 for a shift d <= 7 cm along x;
+    legacy: 1), so the 17 predictions take the 17
     ground truths at IoU 0.1 whatever the order: all enter the pose matching. Prediction 0 sits at
     x = 0; its errors (0° everywhere) are 3 cm to ground truths 2..5 (at x = ±0.03) and 4 cm to the
     others (x = 0.04). The tied ground truth the reference takes first, f, is put at x = -0.03, where
