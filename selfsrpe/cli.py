@@ -1,4 +1,4 @@
-"""Command line: ``selfsrpe evaluate`` and ``selfsrpe model``."""
+"""Command line: ``selfsrpe evaluate``, ``selfsrpe train`` and ``selfsrpe model``."""
 
 from __future__ import annotations
 
@@ -70,6 +70,26 @@ def _model(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    from selfsrpe.training.config import load_training_config
+    from selfsrpe.training.trainer import CONFIG_NAME, train
+
+    config_path = args.config
+    if args.resume and config_path is None:
+        config_path = Path(args.out) / CONFIG_NAME
+    config = load_training_config(config_path)
+    labels = None
+    if args.supervised:
+        # The one training module that reads ground truth: the supervised reference (named as such).
+        from selfsrpe.training.supervised import GroundTruthLabels
+
+        labels = GroundTruthLabels(args.data)
+    run = train(args.data, args.out, config, resume=args.resume, seed=args.seed, labels=labels,
+                stop_after=args.stop_after)
+    print(f"run: {run}/ (model.pt, checkpoint.pt, log.jsonl, loss_curves.png, config.yaml)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="selfsrpe", description="Self-SRPE: estimators and NOCS-protocol evaluation.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -87,6 +107,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "IoU, stable ties; default) or nocs (the NOCS/SPD reference code number for number, for "
                         "published tables); the report shows both protocols' mean rows, labelled")
     e.set_defaults(func=_evaluate)
+    t = sub.add_parser("train", help="train Self-SRPE on unlabeled simgen datasets (pretrain, then refine)")
+    t.add_argument("--data", required=True, nargs="+", help="simgen dataset folder(s); only observations and priors are read")
+    t.add_argument("--out", required=True, help="run folder (new, or an interrupted run with --resume)")
+    t.add_argument("--config", help="training configuration YAML (default: the built-in defaults; see configs/)")
+    t.add_argument("--resume", action="store_true", help="continue the interrupted run in --out from its last checkpoint")
+    t.add_argument("--seed", type=int, help="seed of the weights and of every batch (overrides the configuration)")
+    t.add_argument("--supervised", action="store_true",
+                   help="the supervised reference: also train on the datasets' ground-truth poses and shapes")
+    t.add_argument("--stop-after", type=int, help=argparse.SUPPRESS)  # tests: stop early, as a crash would
+    t.set_defaults(func=_train)
     m = sub.add_parser("model", help="describe a Self-SRPE network; draw its pyramid on a scene")
     m.add_argument("--config", help="model configuration YAML (default: the built-in defaults)")
     m.add_argument("--checkpoint", help="a checkpoint (.pt) or a run folder holding model.pt, instead of --config")
@@ -103,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (FileNotFoundError, ValueError, KeyError, NotImplementedError) as exc:
+    except (FileNotFoundError, FileExistsError, ValueError, KeyError, NotImplementedError) as exc:
         print(f"selfsrpe {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

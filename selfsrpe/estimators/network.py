@@ -27,6 +27,7 @@ from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.model.checkpoint import load_checkpoint
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
 from selfsrpe.model.network import SelfSRPE
+from selfsrpe.model.pose_score import up_in_camera
 from selfsrpe.randomness import item_generators, item_seed_sequence
 
 CHECKPOINT_NAME = "model.pt"
@@ -81,7 +82,8 @@ class NetworkEstimator(PerViewEstimator):
         batch, categories = view_batch(view, priors, self.model.config.observed_points,
                                        self.model.config.prior_points, rng, f"scene {scene_index} view {view_index}")
         k = len(categories)
-        result = self.model.estimate(batch, self.sampler, generator=generator)
+        up = up_in_camera(torch.as_tensor(view.camera_to_world, dtype=batch.points.dtype)).expand(k, 3)
+        result = self.model.estimate(batch, self.sampler, generator=generator, up=up)
         posed = pose_shapes(result.shape, result.rotation[:, None], result.translation[:, None], result.scale[:, None])
         gap = chamfer_squared(posed, batch.points, batch.mask)[:, 0]
         count = result.shape.shape[1] + batch.mask.sum(1)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from simgen.config import ConfigError, load_dataclass, load_yaml_mapping
 from selfsrpe.diffusion.schedule import ScheduleConfig
+from selfsrpe.model.pose_score import ScoreConfig
 
 SAMPLING_MODES = ("shape_guided", "fps", "random", "uniform")
 
@@ -148,7 +149,8 @@ class ModelConfig:
     G x G pose/scale pairs of Eq. 14, "diagonal" only each element's own pair. selection_points:
     the Chamfer distance of Eq. 13 is scored on farthest-point subsets of this many points of the
     shape and of the observed cloud (3600 pairs x 256 x 256 points would cost seconds on a CPU);
-    0 scores on every point.
+    0 scores on every point. score: the selection score (``selfsrpe.model.pose_score``; the
+    default "chamfer" is Eq. 13, a trained model uses the score its training optimised).
     """
 
     observed_points: int = 256
@@ -161,6 +163,7 @@ class ModelConfig:
     denoiser: DenoiserConfig = DenoiserConfig()
     diffusion: ScheduleConfig = ScheduleConfig()
     ablation: AblationConfig = AblationConfig()
+    score: ScoreConfig = ScoreConfig()
 
     def __post_init__(self) -> None:
         if self.selection_points < 0:

@@ -17,6 +17,8 @@ import dataclasses
 
 import torch
 
+from selfsrpe.model.pose_score import ScoreConfig, visible_score
+
 
 @dataclasses.dataclass
 class Selection:
@@ -73,7 +75,8 @@ def pose_shapes(shapes: torch.Tensor, rotations: torch.Tensor, translations: tor
 
 def select_hypotheses(shapes: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor,
                       scales: torch.Tensor, observed: torch.Tensor, observed_mask: torch.Tensor | None = None,
-                      pairing: str = "all") -> Selection:
+                      pairing: str = "all", score: ScoreConfig | None = None, up: torch.Tensor | None = None
+                      ) -> Selection:
     """Choose each instance's (pose, scale) pair with the smallest Chamfer distance to its cloud.
 
     Args:
@@ -82,6 +85,9 @@ def select_hypotheses(shapes: torch.Tensor, rotations: torch.Tensor, translation
         scales: (K, G) scale hypotheses (metres).
         observed: (K, N, 3) partial clouds (camera frame), observed_mask (K, N).
         pairing: "all" scores the G x G pairs of Eq. 14, "diagonal" only i = j.
+        score: None or kind "chamfer" is Eq. 13; kind "visible" is ``pose_score.visible_score``
+            (visible surface, truncated means, optional upright term with ``up`` (K, 3), the
+            world's up axis in the camera frame). ``distance`` holds whichever was minimised.
     """
     k, g = scales.shape
     if pairing == "all":
@@ -92,7 +98,12 @@ def select_hypotheses(shapes: torch.Tensor, rotations: torch.Tensor, translation
     else:
         raise ValueError(f"unknown pairing {pairing!r}; accepted: all, diagonal")
     posed = pose_shapes(shapes, rotations[:, pose_idx], translations[:, pose_idx], scales[:, scale_idx])
-    dist = chamfer_squared(posed, observed, observed_mask)
+    if score is None or score.kind == "chamfer":
+        dist = chamfer_squared(posed, observed, observed_mask)
+    else:
+        mask = observed_mask if observed_mask is not None else torch.ones(observed.shape[:2], dtype=torch.bool,
+                                                                          device=observed.device)
+        dist = visible_score(posed, scales[:, scale_idx], observed, mask, score, rotations[:, pose_idx], up)
     best = dist.argmin(dim=1)
     rows = torch.arange(k, device=shapes.device)
     pi, si = pose_idx[best], scale_idx[best]

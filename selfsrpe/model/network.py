@@ -175,11 +175,13 @@ class SelfSRPE(nn.Module):
         raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
 
     @torch.no_grad()
-    def estimate(self, batch: InstanceBatch, sampler: str = "fast", *, generator: torch.Generator) -> Estimate:
+    def estimate(self, batch: InstanceBatch, sampler: str = "fast", *, generator: torch.Generator,
+                 up: torch.Tensor | None = None) -> Estimate:
         """Alg. 2: reconstruct the canonical shapes, then pick each instance's best (pose, scale) pair.
 
         ``generator`` (required) is the only source of randomness: the same batch and generator
-        state give the same estimate.
+        state give the same estimate. ``up`` (K, 3): the world's up axis in the camera frame, read
+        by the upright term of ``config.score`` (ignored when that term is off).
         """
         require_generator(generator, "SelfSRPE.estimate")
         encoded, centroid, extent = self.encode(batch, generator)
@@ -193,5 +195,5 @@ class SelfSRPE(nn.Module):
             keep = farthest_point_sample(batch.points, min(n, batch.points.shape[1]), batch.mask)
             observed, observed_mask = gather_points(batch.points, keep), kept_mask(batch.mask, keep)
         selection = select_hypotheses(scored_shapes, hyp.rotations, hyp.translations, hyp.scales, observed,
-                                      observed_mask, pairing=self.config.pairing)
+                                      observed_mask, pairing=self.config.pairing, score=self.config.score, up=up)
         return Estimate(shape=shapes, selection=selection)
