@@ -68,6 +68,13 @@ class GroupLiftingPointConv(nn.Module):
         # Weight of kernel point q under element g: W[pi_g^-1(q)].
         self.register_buffer("kernel", kernel, persistent=False)  # float64, cast per call
         self.register_buffer("inverse_image", torch.argsort(image, dim=1), persistent=False)  # (G, P)
+        # The same relabelling as a (G, P, P) one-hot matrix: gathering the weight stacks by a matmul
+        # with it copies them exactly, and its backward is a matmul too, whose sums over g do not
+        # depend on thread scheduling (the backward of ``weight[inverse_image]`` is an accumulating
+        # index_put, which on several CPU threads adds in varying order: runs with the same seed
+        # then differed in the last bits).
+        self.register_buffer("inverse_one_hot", nn.functional.one_hot(self.inverse_image, len(kernel)).to(torch.float64),
+                             persistent=False)
         self.sigma = sigma if sigma is not None else radius / 2.0
         self.weight = nn.Parameter(torch.randn(len(kernel), in_channels, out_channels) / math.sqrt(len(kernel) * in_channels))
         self.bias = nn.Parameter(torch.zeros(out_channels))
@@ -91,7 +98,8 @@ class GroupLiftingPointConv(nn.Module):
         pooled = torch.einsum("bmkq,bmkc->bmqc", corr, gather_points(features, neighbours))  # (B, M, P, C)
         b, m, p, c = pooled.shape
         g, o = self.inverse_image.shape[0], self.weight.shape[2]
-        stacked = self.weight[self.inverse_image]  # (G, P, C, O): [g, q] = W[pi_g^-1(q)]
+        # (G, P, C, O): [g, q] = W[pi_g^-1(q)]
+        stacked = torch.einsum("gqp,pco->gqco", self.inverse_one_hot.to(self.weight.dtype), self.weight)
         out = pooled.reshape(b * m, p * c) @ stacked.permute(1, 2, 0, 3).reshape(p * c, g * o)
         return out.view(b, m, g, o).transpose(2, 3) + self.bias[:, None]
 
