@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--max-scenes", type=int, help="only the first N scenes")
     e.add_argument("--overlays", type=int, default=3, help="scenes to draw boxes and shapes for")
     e.add_argument("--estimator-config", metavar="FILE.yaml",
-                   help="settings of the estimator (icp: any IcpConfig fields, see selfsrpe/estimators/icp.py)")
+                   help="settings of the estimator (icp: any IcpConfig fields, see selfsrpe/estimators/icp.py; a checkpoint: sampler fast|full, upright_weight, seed, see configs/network_*.yaml)")
     e.add_argument("--seed", type=int, help="seed of randomised estimators (default: the configuration's, 0)")
     e.add_argument("--protocol", choices=("corrected", "nocs"), default="corrected",
                    help="protocol of the per-category table, metrics.json 'mean' and the curves: corrected (exact "

@@ -14,13 +14,14 @@ perfect fit and a gap of 5 % of the object's diagonal gives e^-1. It ranks detec
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from simgen.config import as_plain_dict
+from simgen.config import ConfigError, as_plain_dict, load_dataclass, load_yaml_mapping
 from simgen.dataset.observation_reader import ViewObservation
 from selfsrpe.data.batching import view_batch
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
@@ -31,6 +32,32 @@ from selfsrpe.model.pose_score import up_in_camera
 from selfsrpe.randomness import item_generators, item_seed_sequence
 
 CHECKPOINT_NAME = "model.pt"
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkEstimatorConfig:
+    """Settings of a checkpoint estimator (``selfsrpe evaluate --estimator RUN --estimator-config FILE``).
+
+    sampler: "fast" (DDIM, ``fast_steps``) or "full" (the T-step DDPM of Alg. 2). upright_weight:
+    overrides the upright term of the checkpoint's selection score (``pose_score``); null keeps the
+    trained value, 0 turns it off (recipes that pile objects at random). seed: diffusion noise and
+    point subsampling, per view.
+    """
+
+    sampler: str = "fast"
+    upright_weight: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.sampler not in ("fast", "full"):
+            raise ConfigError(f"sampler: unknown {self.sampler!r}; accepted: fast, full")
+        if self.upright_weight is not None and self.upright_weight < 0:
+            raise ConfigError(f"upright_weight: must be >= 0 (or null), got {self.upright_weight}")
+
+
+def load_network_estimator_config(path: str | Path | None) -> NetworkEstimatorConfig:
+    return NetworkEstimatorConfig() if path is None else load_dataclass(NetworkEstimatorConfig, load_yaml_mapping(path),
+                                                                        str(path))
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
@@ -56,11 +83,16 @@ class NetworkEstimator(PerViewEstimator):
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
 
     @staticmethod
-    def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0) -> "NetworkEstimator":
+    def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0,
+                        upright_weight: float | None = None) -> "NetworkEstimator":
+        """A checkpoint's network; ``upright_weight`` (not None) replaces its score's upright term."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
-        return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{checkpoint.parent.name or checkpoint.stem}",
-                                checkpoint=checkpoint)
+        if upright_weight is not None:
+            score = dataclasses.replace(model.config.score, upright_weight=float(upright_weight))
+            model.config = dataclasses.replace(model.config, score=score)
+        name = checkpoint.stem if checkpoint.name != CHECKPOINT_NAME else (checkpoint.parent.name or checkpoint.stem)
+        return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint)
 
     def configuration(self) -> dict:
         """The checkpoint (path and sha256 of its bytes), the sampler, the phase and the ModelConfig."""

@@ -18,13 +18,15 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
     """``oracle`` (needs the dataset's ground truth), ``centroid``, ``icp``, or a Self-SRPE checkpoint
     (a ``.pt`` file from ``selfsrpe.model.checkpoint`` or a run folder holding ``model.pt``).
 
-    ``config``: a YAML file of settings, for ``icp`` an ``IcpConfig`` (any subset of its fields;
-    unknown keys are errors naming the file and the key). ``seed``, when given, overrides the
+    ``config``: a YAML file of settings, for ``icp`` an ``IcpConfig``, for a checkpoint a
+    ``NetworkEstimatorConfig`` (sampler, upright_weight, seed) (any subset of the fields; unknown
+    keys are errors naming the file and the key). ``seed``, when given, overrides the
     configuration's seed (default 0).
     """
-    if config is not None and name not in CONFIGURABLE:
+    path = Path(name)
+    if config is not None and name not in CONFIGURABLE and not path.exists():
         raise ValueError(f"--estimator-config: estimator {name!r} takes no configuration file; "
-                         f"accepted for {', '.join(CONFIGURABLE)}")
+                         f"accepted for {', '.join(CONFIGURABLE)} and checkpoints")
     if name == "oracle":
         if data_dir is None:
             raise ValueError("the oracle estimator needs the dataset folder (it reads ground truth)")
@@ -39,10 +41,12 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
         from selfsrpe.estimators.icp import IcpEstimator
 
         return IcpEstimator(config, seed=seed)
-    path = Path(name)
     if path.exists():
-        from selfsrpe.estimators.network import NetworkEstimator
+        from selfsrpe.estimators.network import NetworkEstimator, load_network_estimator_config
 
-        return NetworkEstimator.from_checkpoint(path, seed=0 if seed is None else seed)
+        settings = load_network_estimator_config(config)
+        return NetworkEstimator.from_checkpoint(path, sampler=settings.sampler,
+                                                seed=settings.seed if seed is None else seed,
+                                                upright_weight=settings.upright_weight)
     raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
                      "or the folder of a run holding model.pt")

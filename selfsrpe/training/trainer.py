@@ -6,6 +6,7 @@ A run folder holds
 - ``checkpoint.pt``: the latest state (weights, optimiser, phase, step), written atomically every
   ``checkpoint_every`` steps, at the phase change and at the end;
 - ``model.pt``: the final network (what ``selfsrpe evaluate --estimator RUN`` loads);
+- ``pretrained.pt``: the network at the end of the pretrain phase (the paper's base-model ablation);
 - ``log.jsonl``: one record per ``log_every`` steps (step, phase, learning rate, every loss term,
   seconds), cut back to the checkpoint's step when a killed run resumes;
 - ``loss_curves.png``: the terms against steps, redrawn at every checkpoint.
@@ -43,6 +44,7 @@ from selfsrpe.training.observed import ObservedPool
 from selfsrpe.training.self_render import PriorRenderer
 
 CONFIG_NAME, CHECKPOINT_NAME, MODEL_NAME, LOG_NAME = "config.yaml", "checkpoint.pt", "model.pt", "log.jsonl"
+PRETRAINED_NAME = "pretrained.pt"
 
 
 def learning_rate(phase: PhaseConfig, step_in_phase: int) -> float:
@@ -184,6 +186,8 @@ class Trainer:
                 bar.set_postfix(phase=phase, loss=f"{float(loss.detach()) / self.world:.4f}")
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.pretrain.steps:
                     self._save()
+                if self.step == cfg.pretrain.steps and self.rank == 0:  # the base model alone (ablation V3)
+                    save_checkpoint(self.model, self.out / PRETRAINED_NAME, {"step": self.step, **self.meta})
             self._save()
             if self.step >= cfg.total_steps and self.rank == 0:
                 save_checkpoint(self.model, self.out / MODEL_NAME, {"step": self.step, **self.meta})

@@ -1,0 +1,2 @@
+# Self-SRPE checkpoint estimator with the T-step DDPM sampler of Alg. 2
+sampler: full

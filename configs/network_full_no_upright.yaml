@@ -1,0 +1,2 @@
+sampler: full
+upright_weight: 0.0

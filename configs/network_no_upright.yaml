@@ -1,0 +1,2 @@
+# Self-SRPE checkpoint estimator without the upright term (the pile recipe: objects lie at random)
+upright_weight: 0.0

@@ -1,0 +1,22 @@
+# The reference run of scripts/train_reference.sh (docs/training.md): 1400 steps of 12 instances.
+seed: 0
+model:
+  score: {kind: visible, truncation: 0.5, grid_cells: 14, depth_tolerance: 0.06, upright_weight: 0.5}
+pretrain:
+  steps: 1000
+  learning_rate: 0.001
+  warmup_steps: 50
+  losses: {diffusion: 1.0, render_pose: 1.0, observed_score: 0.5}
+refine:
+  steps: 400
+  learning_rate: 0.0005
+  warmup_steps: 20
+  losses: {diffusion: 1.0, render_pose: 1.0, observed_score: 0.5}
+render:
+  upright_fraction: 0.9
+observed_per_step: 6
+rendered_per_step: 6
+score_points: 96
+checkpoint_every: 100
+log_every: 10
+threads: 1

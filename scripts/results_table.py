@@ -1,0 +1,102 @@
+"""The results table of issue 10: every estimator on one held-out set, same scenes, same run.
+
+    python scripts/results_table.py --data data/heldout_tabletop --run out/ref1 --supervised-run out/sup1 \
+        --out out/results_tabletop [--upright | --no-upright] [--max-scenes N] [--skip-full]
+
+Rows: oracle, centroid, ICP, ICP with the upright signal (configs/icp_upright.yaml, when it
+exists and --upright), the pretrained base alone (RUN/pretrained.pt, paper ablation V3), the
+refined self-supervised model with the fast and the full sampler, and the supervised reference.
+Each row's report (metrics.json, metrics.md, curves) lands in OUT/<row>/; OUT/results.md holds the
+mean table (corrected protocol, with the nocs-protocol IoU50 beside it) and per-category tables;
+OUT/results.json the numbers. ``--no-upright`` evaluates the networks without their upright term
+(recipes whose objects do not stand: pile).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from selfsrpe.estimators.registry import make_estimator  # noqa: E402
+from selfsrpe.evaluation.runner import evaluate_estimator  # noqa: E402
+
+METRICS = ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm", "chamfer")
+HEAD = ("IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm", "CD ×10⁻³")
+
+
+def _network_config(tmp: Path, sampler: str, upright: bool) -> Path:
+    path = tmp / f"network_{sampler}_{'up' if upright else 'noup'}.yaml"
+    path.write_text(f"sampler: {sampler}\n" + ("" if upright else "upright_weight: 0.0\n"))
+    return path
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", required=True)
+    parser.add_argument("--run", required=True, help="self-supervised run folder (model.pt, pretrained.pt)")
+    parser.add_argument("--supervised-run", help="run folder of selfsrpe train --supervised")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--max-scenes", type=int)
+    parser.add_argument("--no-upright", action="store_true", help="networks and ICP without the upright term")
+    parser.add_argument("--skip-full", action="store_true", help="leave out the full (T-step) sampler row")
+    parser.add_argument("--rows", help="comma-separated subset of row names to (re)compute")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp())
+    upright = not args.no_upright
+    run = Path(args.run)
+    rows = [("oracle", "oracle", None), ("centroid", "centroid", None), ("ICP", "icp", None)]
+    if upright and (REPO / "configs" / "icp_upright.yaml").exists():
+        rows.append(("ICP + upright", "icp", REPO / "configs" / "icp_upright.yaml"))
+    if (run / "pretrained.pt").exists():
+        rows.append(("base model only (V3), fast", str(run / "pretrained.pt"), _network_config(tmp, "fast", upright)))
+    rows.append(("self-supervised, fast", str(run / "model.pt"), _network_config(tmp, "fast", upright)))
+    if not args.skip_full:
+        rows.append(("self-supervised, full", str(run / "model.pt"), _network_config(tmp, "full", upright)))
+    if args.supervised_run:
+        rows.append(("supervised reference, fast", str(Path(args.supervised_run) / "model.pt"),
+                     _network_config(tmp, "fast", upright)))
+    wanted = None if not args.rows else {r.strip() for r in args.rows.split(",")}
+    results = json.loads((out / "results.json").read_text()) if (out / "results.json").exists() else {}
+    for label, name, config in rows:
+        if wanted is not None and label not in wanted:
+            continue
+        folder = out / label.replace(" ", "_").replace(",", "").replace("(", "").replace(")", "").replace("+", "plus")
+        estimator = make_estimator(name, data_dir=args.data, config=config)
+        result = evaluate_estimator(estimator, args.data, folder, max_scenes=args.max_scenes, overlay_scenes=2)
+        metrics = json.loads((folder / "metrics.json").read_text())
+        results[label] = {"estimator": name, "config": None if config is None else Path(config).read_text(),
+                          "mean": metrics["mean"], "nocs_mean": metrics["protocols"]["nocs"]["mean"],
+                          "per_category": metrics["per_category"], "scenes": metrics["scenes"],
+                          "objects": metrics["objects"], "seconds_per_object": metrics["seconds_per_object"],
+                          "report": str(folder)}
+        (out / "results.json").write_text(json.dumps(results, indent=1))
+        print(f"{label}: " + ", ".join(f"{m} {metrics['mean'][m]:.1f}" for m in METRICS if m in metrics["mean"]),
+              flush=True)
+        del result
+    lines = [f"Held-out set `{args.data}`; AP in %, corrected protocol; CD: shape Chamfer ×10⁻³ (NOCS units).", "",
+             "| estimator | " + " | ".join(HEAD) + " | s/object |", "|---|" + "---:|" * (len(HEAD) + 1)]
+    for label, r in results.items():
+        cells = ["–" if r["mean"].get(m) is None else f"{r['mean'][m]:.2f}" if m == "chamfer" else f"{r['mean'][m]:.1f}"
+                 for m in METRICS]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {r['seconds_per_object']:.2f} |")
+    for metric in ("iou50", "5deg5cm", "10deg5cm"):
+        categories = sorted(next(iter(results.values()))["per_category"])
+        lines += ["", f"**{metric} per category**", "", "| estimator | " + " | ".join(categories) + " |",
+                  "|---|" + "---:|" * len(categories)]
+        for label, r in results.items():
+            lines.append(f"| {label} | " + " | ".join(f"{r['per_category'][c][metric]:.1f}" for c in categories) + " |")
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
