@@ -20,6 +20,9 @@ from selfsrpe.training.objectives import (diffusion_loss, fit_stretch, observed_
                                           render_pose_loss)
 
 
+RENDER_PARTS = ("rotation", "translation", "scale")  # the terms of objectives.render_pose_loss, in its order
+
+
 def _rows(hyp: Hypotheses, rows: torch.Tensor) -> Hypotheses:
     return Hypotheses(rotations=hyp.rotations[rows], translations=hyp.translations[rows], scales=hyp.scales[rows])
 
@@ -55,8 +58,8 @@ class TrainingLoss(nn.Module):
                 for name, value in parts.items():
                     terms[f"render_{name}"] = value.sum() / max(counts["labelled"], 1)
                 terms["render_pose"] = sum(terms[f"render_{n}"] for n in parts)
-            else:
-                terms["render_pose"] = zero
+            else:  # the same names as a process with self-renders: the trainer all-reduces them by name
+                terms.update({f"render_{n}": zero for n in RENDER_PARTS}, render_pose=zero)
         if weights.observed_score > 0 or model.refined is not None:
             rows = torch.nonzero(sb.observed).flatten()
             if len(rows):

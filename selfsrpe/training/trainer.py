@@ -104,6 +104,10 @@ class Trainer:
                                   "--config (or with the same one)")
         elif self.out.exists() and any(self.out.iterdir()):
             raise FileExistsError(f"{self.out}: not empty; pick a new --out or pass --resume to continue that run")
+        if self.world > 1:  # every process has looked at the folder before rank 0 writes to it
+            import torch.distributed as dist
+
+            dist.barrier()
         self.pool = ObservedPool(data, progress=progress and self.rank == 0)
         self.renderer = PriorRenderer(self.pool.priors, config.render)
         self.meta = {"data": [str(Path(d)) for d in data], "supervised": labels is not None,
@@ -171,19 +175,23 @@ class Trainer:
                     [p for p in self.model.parameters() if p.requires_grad], cfg.gradient_clip)
                 self.optimiser.step()
                 self.step += 1
-                if self.world > 1:
+                # each process's loss is world x its share: the batch's loss is the sum over processes / world
+                shown = loss.detach() / self.world
+                if self.world > 1:  # one all-reduce, made by every process (the terms have the same names on each)
                     import torch.distributed as dist
 
-                    for value in terms.values():
-                        dist.all_reduce(value)
+                    names = list(terms)
+                    summed = torch.stack([shown, *(terms[n] for n in names)])
+                    dist.all_reduce(summed)
+                    shown, terms = summed[0], dict(zip(names, summed[1:]))
                 if log is not None and (self.step % cfg.log_every == 0 or self.step == cfg.total_steps):
-                    record = {"step": self.step, "phase": phase, "lr": lr, "loss": float(loss.detach()) / self.world,
+                    record = {"step": self.step, "phase": phase, "lr": lr, "loss": float(shown),
                               **{n: float(v) for n, v in terms.items()}, "grad_norm": float(grad_norm),
                               "seconds": round(time.perf_counter() - started, 2)}
                     log.write(json.dumps(record) + "\n")
                     log.flush()
                 bar.update(1)
-                bar.set_postfix(phase=phase, loss=f"{float(loss.detach()) / self.world:.4f}")
+                bar.set_postfix(phase=phase, loss=f"{float(shown):.4f}")
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.pretrain.steps:
                     self._save()
                 if self.step == cfg.pretrain.steps and self.rank == 0:  # the base model alone (ablation V3)
