@@ -32,6 +32,13 @@ module holds the configuration and the stages; the pieces live in ``selfsrpe.reg
    from the prior points the camera would see to the cloud (a prior that sticks out where
    nothing was observed, or is too large, pays). With the depth image (``estimate_view``),
    prior points behind a nearer observed surface are occluded, not missing, and cost nothing.
+   Optionally (``upright_weight`` > 0, and only where the view's up axis is known) hypotheses are
+   *ranked* by that cost plus the pose score's upright term (``selfsrpe.model.pose_score``):
+   ``upright_weight * (1 - y . up)`` in confidence units, y = R e_y the NOCS up axis and ``up``
+   the world's z axis, both in the camera frame, ``up`` read from the view's ``camera_to_world``
+   (a sensor extrinsic, not ground truth). It ranks only (expansion seeds, the fine stage's
+   ``top_k``, the successive halving, the final pick): it is no residual of the ICP steps, and the
+   score is computed from the cost without it.
 
 Visibility of prior points (for the start placement, the cloud -> prior matching and the
 cost) is back-face culling with the prior's outward normals, estimated once per prior and
@@ -111,6 +118,18 @@ class IcpConfig:
             is occluded (only with the depth image, ``estimate_view``).
         denoise_neighbours: neighbours of the along-ray denoising (0 disables it).
         confidence_scale: cost (as a fraction of the scale) at which the score is 1/e.
+        upright_weight: weight of the upright term ``upright_weight * (1 - y . up)`` added to the
+            cost that ranks hypotheses (never to the ICP steps, never to the score), with y = R e_y
+            the hypothesis' NOCS up axis and ``up`` the world's z axis, both in the camera frame
+            (``up`` from the view's ``camera_to_world``; ``estimate_view`` only, off without it).
+            Unit: the confidence unit ``confidence_scale * s`` (metres, s the hypothesis' scale;
+            one unit of cost is a factor 1/e of the score), so the term is what a hypothesis'
+            would-be score ``exp(-cost / (confidence_scale * s))`` would lose by a factor
+            ``exp(-upright_weight * (1 - y . up))``. At 0.5 the upside-down flip costs 1 unit, a
+            90 degree tilt 0.5 and a 15 degree tilt 0.017, while good fits cost about 0.15-0.25
+            units (scores 0.8-0.85): a strong preference that still lets clear geometry tilt or
+            lay an object down. 0 (the default) = off: exactly the estimates without the term.
+            Accepted >= 0.
         symmetric_categories: categories whose hypotheses that differ only by a turn about the
             NOCS y axis are duplicates (when choosing distinct hypotheses); by default
             ``simgen.Y_SYMMETRIC_CATEGORIES``, the one list of them.
@@ -142,6 +161,7 @@ class IcpConfig:
     occlusion_margin: float = 0.01
     denoise_neighbours: int = 16
     confidence_scale: float = 0.05
+    upright_weight: float = 0.0
     symmetric_categories: tuple[str, ...] = tuple(sorted(Y_SYMMETRIC_CATEGORIES))
     seed: int = 0
     workers: int = 2
@@ -166,7 +186,7 @@ class IcpConfig:
             if getattr(self, key) < 1:
                 raise ConfigError(f"{key} = {getattr(self, key)}: accepted >= 1")
         for key in ("coarse_iterations", "expand_iterations", "iterations", "expand_best", "num_self_symmetries",
-                    "denoise_neighbours", "point_weight", "visibility_weight", "seed"):
+                    "denoise_neighbours", "point_weight", "visibility_weight", "upright_weight", "seed"):
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} = {getattr(self, key)}: accepted >= 0")
         for key in ("truncation", "score_truncation", "init_scale_ratio", "visibility_cell", "visibility_tolerance",
@@ -219,15 +239,35 @@ class _Cloud:
     spacing: float
 
 
+def up_in_camera(camera_to_world) -> np.ndarray | None:
+    """(4, 4) camera -> world extrinsics (world z up) -> (3,) unit world up axis in the camera
+    frame (the numpy twin of ``selfsrpe.model.pose_score.up_in_camera``), or None when unknown
+    (missing, not finite, or a degenerate rotation)."""
+    if camera_to_world is None:
+        return None
+    M = np.asarray(camera_to_world, dtype=np.float64)
+    if M.shape != (4, 4) or not np.isfinite(M).all():
+        return None
+    up = M[2, :3]
+    norm = float(np.linalg.norm(up))
+    return up / norm if norm > 1e-9 else None
+
+
 @dataclasses.dataclass
 class IcpResult:
-    """The selected hypothesis, and the costs (metres) of all finally refined ones."""
+    """The selected hypothesis, and the costs (metres) of all finally refined ones.
+
+    ``cost``/``costs`` are the partiality-aware cost without the upright term (the score is
+    computed from it); ``selection_costs`` what ranked the final hypotheses (the costs plus the
+    upright term in metres; the costs themselves when the term is off).
+    """
 
     rotation: np.ndarray
     translation: np.ndarray
     scale: float
     cost: float
     costs: np.ndarray
+    selection_costs: np.ndarray | None = None
 
 
 class IcpEstimator(PerViewEstimator):
@@ -269,26 +309,31 @@ class IcpEstimator(PerViewEstimator):
     def estimate_view(self, view, priors, scene_index, view_index):
         """Per instance, with the view's depth image to tell occluded prior points from missing ones."""
         context = DepthContext(np.asarray(view.depth, dtype=np.float64), np.asarray(view.intrinsics, np.float64))
+        up = up_in_camera(getattr(view, "camera_to_world", None)) if self.config.upright_weight > 0 else None
         return [
             self.estimate_instance(view.points[k], view.normals[k], str(view.categories[k]),
                                    int(view.instance_ids[k]), priors, depth_context=context,
-                                   rng=self.instance_rng(scene_index, view_index, int(view.instance_ids[k])))
+                                   rng=self.instance_rng(scene_index, view_index, int(view.instance_ids[k])), up=up)
             for k in range(len(view.instance_ids))
         ]
 
     def estimate_instance(self, points, normals, category, instance_id, priors,
-                          depth_context: DepthContext | None = None, *, rng: np.random.Generator) -> InstanceEstimate:
+                          depth_context: DepthContext | None = None, *, rng: np.random.Generator,
+                          up: np.ndarray | None = None) -> InstanceEstimate:
         """Register ``priors[category]`` to one (N0, 3) camera-frame partial cloud.
 
         ``normals`` (N0, 3) may be None (then estimated); ``depth_context`` is optional; ``rng``
         (required) is this instance's Generator (``estimate_view`` derives it from the seed, the
-        scene, the view and the instance id).
+        scene, the view and the instance id). ``up`` (3,): the world's up axis in the camera frame
+        (``estimate_view`` reads it from the view's ``camera_to_world``), used by the upright term
+        only (``upright_weight``); None = unknown, no upright term.
         """
         if category not in priors:
             raise KeyError(f"no shape prior for category {category!r}; have {sorted(priors)}")
         model = self._model(category, priors[category])
         result = self.register(points, model, rng, depth_context, normals=normals,
-                               symmetric=category in self.config.symmetric_categories)
+                               symmetric=category in self.config.symmetric_categories, up=up)
+        # The score from the cost without the upright term: confidences stay comparable with it off.
         score = float(np.exp(-result.cost / (self.config.confidence_scale * result.scale)))
         return InstanceEstimate(
             instance_id=instance_id, category=category, rotation=result.rotation, translation=result.translation,
@@ -384,6 +429,16 @@ class IcpEstimator(PerViewEstimator):
         return dict(c2p_idx=c2p_idx, c2p_dist=c2p_dist, c2p_excess=c2p_excess, p2c_idx=pidx, p2c_dist=pd,
                     p2c_excess=p_excess, charged=charged, cost=c2p_cost + cfg.visibility_weight * p2c_cost)
 
+    def _ranking(self, cost: np.ndarray, R: np.ndarray, s: np.ndarray, up: np.ndarray | None) -> np.ndarray:
+        """(H,) the cost that ranks hypotheses: ``cost`` (metres) plus the upright term
+        ``upright_weight * confidence_scale * s * (1 - y . up)`` with y = R e_y; ``cost`` itself
+        (the same array) when the term is off or ``up`` is unknown."""
+        w = self.config.upright_weight
+        if w <= 0 or up is None:
+            return cost
+        alignment = R[:, :, 1] @ up
+        return cost + w * self.config.confidence_scale * s * (1.0 - alignment)
+
     # -- ICP -------------------------------------------------------------------------------------
 
     def _step(self, model, src_idx, dst, normals, w, beyond, R, s, t, s_bounds):
@@ -443,14 +498,19 @@ class IcpEstimator(PerViewEstimator):
 
     def register(self, points: np.ndarray, model: _PriorModel, rng: np.random.Generator,
                  ctx: DepthContext | None = None, normals: np.ndarray | None = None,
-                 symmetric: bool = False) -> IcpResult:
+                 symmetric: bool = False, up: np.ndarray | None = None) -> IcpResult:
         """Best similarity (R, t, s) of a prepared prior to a (N0, 3) camera-frame cloud.
 
         ``rng`` picks the start of the farthest-point subsampling (the only random choice).
         ``normals`` (N0, 3): the cloud's unit normals (missing or invalid ones are estimated).
         ``symmetric``: hypotheses differing by a turn about the NOCS y axis are duplicates.
+        ``up`` (3,): the world's up axis in the camera frame; with ``upright_weight`` > 0 every
+        choice among hypotheses ranks by the cost plus the upright term (``_ranking``).
         """
         cfg = self.config
+        if up is not None:
+            up = np.asarray(up, dtype=np.float64).reshape(3)
+            up = up / np.linalg.norm(up)
         P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         N = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(P.shape)
         keep = distinct_point_indices(P)  # drawn with replacement: each repeated point once
@@ -487,7 +547,8 @@ class IcpEstimator(PerViewEstimator):
         E = np.concatenate([model.symmetries, self._box])
         if cfg.expand_best > 0 and len(E):
             tau = np.concatenate([model.symmetry_offsets, np.zeros((len(self._box), 3))])
-            seeds = distinct_hypotheses(np.argsort(cost, kind="stable"), R, t, s, cfg.expand_best, symmetric)
+            seeds = distinct_hypotheses(np.argsort(self._ranking(cost, R, s, up), kind="stable"), R, t, s,
+                                        cfg.expand_best, symmetric)
             # p = s R (E q + tau) + t: rotation R E, translation t + s R tau.
             Rx = np.matmul(R[seeds][:, None], E[None]).reshape(-1, 3, 3)
             sx = np.repeat(s[seeds], len(E))
@@ -497,16 +558,19 @@ class IcpEstimator(PerViewEstimator):
             R, s, t = np.concatenate([R, Rx]), np.concatenate([s, sx]), np.concatenate([t, tx])
             cost = np.concatenate([cost, cx])
 
-        best = distinct_hypotheses(np.argsort(cost, kind="stable"), R, t, s, cfg.top_k, symmetric)
+        best = distinct_hypotheses(np.argsort(self._ranking(cost, R, s, up), kind="stable"), R, t, s, cfg.top_k,
+                                   symmetric)
         R, s, t = R[best], s[best], t[best]
         # Successive halving: a third of the iterations for all, the rest for the better half.
         warmup = cfg.iterations // 3 if len(best) > 2 else 0
         if warmup:
             R, s, t = self._fine_icp(full, model, R, s, t, warmup, s_bounds, ctx)
             cost = self._evaluate(full, model, R, s, t, ctx)["cost"]
-            keep = np.argsort(cost, kind="stable")[: (len(best) + 1) // 2]
+            keep = np.argsort(self._ranking(cost, R, s, up), kind="stable")[: (len(best) + 1) // 2]
             R, s, t = R[keep], s[keep], t[keep]
         R, s, t = self._fine_icp(full, model, R, s, t, cfg.iterations - warmup, s_bounds, ctx)
         cost = self._evaluate(full, model, R, s, t, ctx)["cost"]
-        i = int(np.argmin(cost))
-        return IcpResult(rotation=R[i], translation=t[i], scale=float(s[i]), cost=float(cost[i]), costs=cost)
+        ranking = self._ranking(cost, R, s, up)
+        i = int(np.argmin(ranking))
+        return IcpResult(rotation=R[i], translation=t[i], scale=float(s[i]), cost=float(cost[i]), costs=cost,
+                         selection_costs=ranking)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 import open3d as o3d
@@ -15,7 +16,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from selfsrpe.estimators.base import InstanceEstimate
-from selfsrpe.estimators.icp import IcpConfig, IcpEstimator
+from selfsrpe.estimators.icp import IcpConfig, IcpEstimator, up_in_camera
+from selfsrpe.registration.visibility import DepthContext
 from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.assets.families import FAMILIES, make_procedural_asset
 from simgen.assets.library import category_prior
@@ -212,3 +214,97 @@ def test_config_goes_through_the_typed_loader(tmp_path):
     bad.write_text("warp_speed: 9\n")
     with pytest.raises(ConfigError, match=r"bad.yaml: unknown key 'warp_speed'"):
         load_icp_config(bad)
+
+
+# -- the upright term (the signal the network's pose score has: selfsrpe.model.pose_score) ------
+
+FAST = dict(num_start_rotations=12, iterations=6, coarse_iterations=6, top_k=3, expand_best=1)
+
+
+def table_camera(elevation_deg: float, azimuth_deg: float, distance: float = 0.8, offset=(0.03, -0.02)):
+    """The camera -> world extrinsics (world z up) of ``table_pose``'s camera."""
+    el, az = np.radians(elevation_deg), np.radians(azimuth_deg)
+    eye = distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    aim = np.array([offset[0], offset[1], 0.0])
+    return look_at(eye + aim, aim)
+
+
+def one_view(category, R, t, s, camera_to_world, num_points=512):
+    points, normals, depth, mask, _ = render(category, R, t, s, num_points=num_points)
+    view = ViewObservation(
+        depth=depth, intrinsics=K.astype(np.float32), camera_to_world=np.asarray(camera_to_world, np.float32),
+        instance_mask=mask.astype(np.int32) * 3, instance_ids=np.array([3], np.int32),
+        categories=np.array([category]), points=points[None], normals=normals[None],
+        visible_pixels=np.array([int(mask.sum())], np.int32), bbox_2d=np.zeros((1, 4), np.int32))
+    return SceneObservation(index=0, views=[view])
+
+
+def same_estimate(a: InstanceEstimate, b: InstanceEstimate) -> bool:
+    return (np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
+            and a.scale == b.scale and a.score == b.score)
+
+
+def test_upright_weight_zero_is_the_plain_estimator_bit_for_bit():
+    """Weight 0 (the default) with the view's up axis known gives exactly the estimate of the code
+    path without any up axis (the estimator as it was before the term), and so does a positive
+    weight when the up axis is unknown (non-finite extrinsics)."""
+    R, t = table_pose(40.0, 60.0, 17.0, 5.0)
+    camera = table_camera(40.0, 60.0)
+    scene = one_view("mug", R, t, 0.15, camera)
+    priors = {"mug": prior("mug")}
+    view = scene.views[0]
+    ctx = DepthContext(np.asarray(view.depth, np.float64), np.asarray(view.intrinsics, np.float64))
+    plain = IcpEstimator(**FAST).estimate_instance(view.points[0], view.normals[0], "mug", 3, priors,
+                                                   depth_context=ctx, rng=IcpEstimator(**FAST).instance_rng(0, 0, 3))
+    zero = IcpEstimator(upright_weight=0.0, **FAST).estimate(scene, priors)[0][0]
+    assert same_estimate(zero, plain)
+    unknown = dataclasses.replace(view, camera_to_world=np.full((4, 4), np.nan, np.float32))
+    blind = IcpEstimator(upright_weight=0.5, **FAST).estimate(SceneObservation(index=0, views=[unknown]), priors)
+    assert same_estimate(blind[0][0], plain)
+    assert up_in_camera(unknown.camera_to_world) is None and up_in_camera(None) is None
+
+
+def test_upright_weight_picks_the_upright_one_of_an_ambiguous_flip():
+    """A can (a top/bottom symmetric prior) seen almost from the side: its upside-down flip fits the
+    partial view as well as the truth (here slightly better, so plain ICP picks it). With the
+    view's up axis and ``upright_weight`` the upright hypothesis wins; the score stays the one of
+    the plain cost of the chosen hypothesis."""
+    R, t = table_pose(10.0, 30.0, 0.0)
+    camera = table_camera(10.0, 30.0)
+    up = up_in_camera(camera)
+    assert np.allclose(up, camera[2, :3]) and R[:, 1] @ up > 0.999  # the can stands upright
+    scene = one_view("can", R, t, 0.14, camera)
+    priors = {"can": prior("can")}
+    plain = IcpEstimator(**FAST).estimate(scene, priors)[0][0]
+    upright = IcpEstimator(upright_weight=0.5, **FAST).estimate(scene, priors)[0][0]
+    assert plain.rotation[:, 1] @ up < -0.9, "the case should be ambiguous: plain ICP chose the upright can"
+    assert upright.rotation[:, 1] @ up > 0.99, upright.rotation[:, 1] @ up
+    rot, trans_cm, scale_err = errors(upright, R, t, 0.14, True)
+    assert rot < 10.0 and trans_cm < 1.0 and scale_err < 0.10, (rot, trans_cm, scale_err)
+    # The score is exp(-cost / (confidence_scale * s)) of the cost without the upright term.
+    est = IcpEstimator(upright_weight=0.5, **FAST)
+    view = scene.views[0]
+    ctx = DepthContext(np.asarray(view.depth, np.float64), np.asarray(view.intrinsics, np.float64))
+    model = est._model("can", priors["can"])
+    result = est.register(view.points[0], model, est.instance_rng(0, 0, 3), ctx, normals=view.normals[0],
+                          symmetric=True, up=up)
+    assert np.array_equal(result.rotation, upright.rotation)
+    assert upright.score == float(np.clip(np.exp(-result.cost / (0.05 * result.scale)), 0.0, 1.0))
+    i = int(np.argmin(result.selection_costs))
+    assert result.cost == result.costs[i] and np.all(result.selection_costs >= result.costs)
+
+
+def test_upright_weight_is_checked_and_loads_from_the_config_file():
+    from simgen.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"upright_weight = -0.5: accepted >= 0"):
+        IcpConfig(upright_weight=-0.5)
+    with pytest.raises(ConfigError, match=r"icp_upright.yaml: upright_weight"):
+        IcpConfig.from_dict({"upright_weight": -1.0}, "icp_upright.yaml")
+    with pytest.raises(ConfigError, match=r"upright_weight: expected a number"):
+        IcpConfig.from_dict({"upright_weight": "strong"})
+    from selfsrpe.estimators.icp import load_icp_config
+
+    shipped = Path(__file__).resolve().parents[2] / "configs" / "icp_upright.yaml"
+    assert load_icp_config(shipped) == IcpConfig(upright_weight=0.5)
+    assert IcpConfig().upright_weight == 0.0
