@@ -25,9 +25,10 @@ HELPER = Path(__file__).with_name("_distributed_train.py")
 # float32 weights after 4 Adam steps (lr 1e-3, 5e-4). The all-reduce adds the two halves of each
 # gradient in another order than one process's backward: the step-1 gradients differ by <= 7.5e-8
 # (relative 1.7e-6), and Adam's division by sqrt(v) enlarges that where a gradient is small; observed
-# max |weight difference| 8.9e-7 (denoiser.down.3.prior_ff.mlp.2.bias; 605 of 987 tensors not
-# bit-equal). A wrong split or normalisation moves weights by about one step (~lr), far above this.
-ATOL = 5e-6
+# max |weight difference| 8.9e-7 with the even split (denoiser.down.3.prior_ff.mlp.2.bias; 605 of 987
+# tensors not bit-equal) and 2.5e-6 with 3 + 1 (encoder.prior_embedding.fuse.0.weight; 655 of 987).
+# A wrong split or normalisation moves weights by about one step (~lr = 5e-4..1e-3), far above this.
+ATOL = 1e-5
 
 pytestmark = pytest.mark.skipif(not (dist.is_available() and dist.is_gloo_available()),
                                 reason="torch.distributed with the gloo backend is not available in this torch build")
