@@ -64,8 +64,8 @@ def measure(args, processes: int, threads: int, scratch: Path) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_ADDR",
                                                             "MASTER_PORT")}
     env.update(OMP_NUM_THREADS=str(threads), PYOPENGL_PLATFORM=env.get("PYOPENGL_PLATFORM", "egl"))
-    script = [str(Path(__file__).resolve()), "--worker", "--data", args.data, "--out", str(out), "--config",
-              args.config, "--steps", str(args.steps), "--warmup", str(args.warmup), "--phase", args.phase,
+    script = [str(Path(__file__).resolve()), "--worker", "--data", str(Path(args.data).resolve()), "--out", str(out),
+              "--config", str(Path(args.config).resolve()), "--steps", str(args.steps), "--warmup", str(args.warmup), "--phase", args.phase,
               "--threads", str(threads), "--rusage-dir", str(rusage)]
     if processes == 1:
         command = [sys.executable, *script]
