@@ -40,12 +40,15 @@ class NetworkEstimatorConfig:
 
     sampler: "fast" (DDIM, ``fast_steps``) or "full" (the T-step DDPM of Alg. 2). upright_weight:
     overrides the upright term of the checkpoint's selection score (``pose_score``); null keeps the
-    trained value, 0 turns it off (recipes that pile objects at random). seed: diffusion noise and
-    point subsampling, per view.
+    trained value, 0 turns it off (recipes that pile objects at random). refinement_steps and
+    pose_shape: override the checkpoint's ``ModelConfig.refinement.steps`` and ``pose_shape``
+    (null keeps them). seed: diffusion noise and point subsampling, per view.
     """
 
     sampler: str = "fast"
     upright_weight: float | None = None
+    refinement_steps: int | None = None
+    pose_shape: str | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -53,6 +56,10 @@ class NetworkEstimatorConfig:
             raise ConfigError(f"sampler: unknown {self.sampler!r}; accepted: fast, full")
         if self.upright_weight is not None and self.upright_weight < 0:
             raise ConfigError(f"upright_weight: must be >= 0 (or null), got {self.upright_weight}")
+        if self.refinement_steps is not None and self.refinement_steps < 0:
+            raise ConfigError(f"refinement_steps: must be >= 0 (or null), got {self.refinement_steps}")
+        if self.pose_shape not in (None, "reconstruction", "prior"):
+            raise ConfigError(f"pose_shape: unknown {self.pose_shape!r}; accepted: reconstruction, prior (or null)")
 
 
 def load_network_estimator_config(path: str | Path | None) -> NetworkEstimatorConfig:
@@ -83,14 +90,19 @@ class NetworkEstimator(PerViewEstimator):
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
 
     @staticmethod
-    def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0,
-                        upright_weight: float | None = None) -> "NetworkEstimator":
-        """A checkpoint's network; ``upright_weight`` (not None) replaces its score's upright term."""
+    def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0, upright_weight: float | None = None,
+                        refinement_steps: int | None = None, pose_shape: str | None = None) -> "NetworkEstimator":
+        """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
+        cfg = model.config
         if upright_weight is not None:
-            score = dataclasses.replace(model.config.score, upright_weight=float(upright_weight))
-            model.config = dataclasses.replace(model.config, score=score)
+            cfg = dataclasses.replace(cfg, score=dataclasses.replace(cfg.score, upright_weight=float(upright_weight)))
+        if refinement_steps is not None:
+            cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(cfg.refinement, steps=int(refinement_steps)))
+        if pose_shape is not None:
+            cfg = dataclasses.replace(cfg, pose_shape=pose_shape)
+        model.config = cfg
         name = checkpoint.stem if checkpoint.name != CHECKPOINT_NAME else (checkpoint.parent.name or checkpoint.stem)
         return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint)
 
@@ -116,14 +128,16 @@ class NetworkEstimator(PerViewEstimator):
         k = len(categories)
         up = up_in_camera(torch.as_tensor(view.camera_to_world, dtype=batch.points.dtype)).expand(k, 3)
         result = self.model.estimate(batch, self.sampler, generator=generator, up=up)
-        posed = pose_shapes(result.shape, result.rotation[:, None], result.translation[:, None], result.scale[:, None])
+        fitted = result.shape if result.posed_shape is None else result.posed_shape
+        posed = pose_shapes(fitted, result.rotation[:, None], result.translation[:, None], result.scale[:, None])
         gap = chamfer_squared(posed, batch.points, batch.mask)[:, 0]
-        count = result.shape.shape[1] + batch.mask.sum(1)
+        count = fitted.shape[1] + batch.mask.sum(1)
         rms = (gap / count).sqrt()
         out = []
         for i in range(k):
             shape = result.shape[i].numpy()
-            extent = shape.max(0) - shape.min(0)
+            box_shape = shape if result.posed_shape is None else result.posed_shape[i].numpy()
+            extent = box_shape.max(0) - box_shape.min(0)
             size = extent / max(float(np.linalg.norm(extent)), 1e-9)
             scale = float(result.scale[i])
             out.append(InstanceEstimate(instance_id=int(view.instance_ids[i]), category=categories[i],

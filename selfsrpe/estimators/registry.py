@@ -47,6 +47,8 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
         settings = load_network_estimator_config(config)
         return NetworkEstimator.from_checkpoint(path, sampler=settings.sampler,
                                                 seed=settings.seed if seed is None else seed,
-                                                upright_weight=settings.upright_weight)
+                                                upright_weight=settings.upright_weight,
+                                                refinement_steps=settings.refinement_steps,
+                                                pose_shape=settings.pose_shape)
     raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
                      "or the folder of a run holding model.pt")

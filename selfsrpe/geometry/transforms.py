@@ -19,6 +19,13 @@ def skew(vectors: np.ndarray) -> np.ndarray:
                      np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
 
 
+def skew_torch(vectors: torch.Tensor) -> torch.Tensor:
+    """``skew`` for torch tensors (differentiable): (..., 3) -> (..., 3, 3)."""
+    x, y, z = vectors.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], -2)
+
+
 def _rodrigues(unit_axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """(..., 3, 3) ``I + sin(a) K + (1 - cos(a)) K^2`` with K = [axis]x, for unit (..., 3) axes."""
     K = skew(unit_axes)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from simgen.config import ConfigError, load_dataclass, load_yaml_mapping
 from selfsrpe.diffusion.schedule import ScheduleConfig
+from selfsrpe.model.pose_refinement import RefinementConfig
 from selfsrpe.model.pose_score import ScoreConfig
 
 SAMPLING_MODES = ("shape_guided", "fps", "random", "uniform")
@@ -37,6 +38,8 @@ class AblationConfig:
     - sampling: shape_guided (SGS) | fps | random | uniform (every other point in stored order).
     - zero_convolution: off, the control branch's 1x1 convolutions start random, not at zero.
     - trainable_copy: off, the latent enters the base ε-network's skips directly (no copy).
+    - latent_condition: off, the shape/observation latent f is replaced by zeros (the refine phase
+      then trains the control branch without the observation: the paper's "no latent" row).
 
     The ε-network's blocks follow the same layer switches (they are the SE(3) block without its
     group branch), so turning off both the radial-kernel and the scale-invariant layer leaves
@@ -51,6 +54,7 @@ class AblationConfig:
     sampling: str = "shape_guided"
     zero_convolution: bool = True
     trainable_copy: bool = True
+    latent_condition: bool = True
 
     def __post_init__(self) -> None:
         if self.sampling not in SAMPLING_MODES:
@@ -151,6 +155,11 @@ class ModelConfig:
     shape and of the observed cloud (3600 pairs x 256 x 256 points would cost seconds on a CPU);
     0 scores on every point. score: the selection score (``selfsrpe.model.pose_score``; the
     default "chamfer" is Eq. 13, a trained model uses the score its training optimised).
+    refinement: test-time descent on that score from the best pairs (``pose_refinement``; off by
+    default, as in the paper). pose_shape: the canonical shape that selection and refinement pose
+    against the cloud (and whose extents give the box): the diffusion "reconstruction" (the paper)
+    or the category "prior" (for decoders not trained far enough to beat the prior; the
+    reconstruction is still returned as the shape estimate).
     """
 
     observed_points: int = 256
@@ -164,8 +173,12 @@ class ModelConfig:
     diffusion: ScheduleConfig = ScheduleConfig()
     ablation: AblationConfig = AblationConfig()
     score: ScoreConfig = ScoreConfig()
+    refinement: RefinementConfig = RefinementConfig()
+    pose_shape: str = "reconstruction"
 
     def __post_init__(self) -> None:
+        if self.pose_shape not in ("reconstruction", "prior"):
+            raise ConfigError(f"pose_shape: unknown {self.pose_shape!r}; accepted: reconstruction, prior")
         if self.selection_points < 0:
             raise ConfigError(f"selection_points: must be >= 0 (0 = every point), got {self.selection_points}")
         for name in ("observed_points", "prior_points", "shape_points", "fast_steps"):

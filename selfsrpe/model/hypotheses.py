@@ -73,21 +73,13 @@ def pose_shapes(shapes: torch.Tensor, rotations: torch.Tensor, translations: tor
     return scales[..., None, None] * rotated + translations[:, :, None, :]
 
 
-def select_hypotheses(shapes: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor,
-                      scales: torch.Tensor, observed: torch.Tensor, observed_mask: torch.Tensor | None = None,
-                      pairing: str = "all", score: ScoreConfig | None = None, up: torch.Tensor | None = None
-                      ) -> Selection:
-    """Choose each instance's (pose, scale) pair with the smallest Chamfer distance to its cloud.
+def score_pairs(shapes: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor, scales: torch.Tensor,
+                observed: torch.Tensor, observed_mask: torch.Tensor | None = None, pairing: str = "all",
+                score: ScoreConfig | None = None, up: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Scores (K, P) of every (pose, scale) pair and the pairs' pose and scale indices (P,).
 
-    Args:
-        shapes: (K, M, 3) reconstructed canonical shapes (NOCS frame).
-        rotations: (K, G, 3, 3), translations (K, G, 3): the pose hypotheses.
-        scales: (K, G) scale hypotheses (metres).
-        observed: (K, N, 3) partial clouds (camera frame), observed_mask (K, N).
-        pairing: "all" scores the G x G pairs of Eq. 14, "diagonal" only i = j.
-        score: None or kind "chamfer" is Eq. 13; kind "visible" is ``pose_score.visible_score``
-            (visible surface, truncated means, optional upright term with ``up`` (K, 3), the
-            world's up axis in the camera frame). ``distance`` holds whichever was minimised.
+    Arguments as ``select_hypotheses``.
     """
     k, g = scales.shape
     if pairing == "all":
@@ -104,6 +96,28 @@ def select_hypotheses(shapes: torch.Tensor, rotations: torch.Tensor, translation
         mask = observed_mask if observed_mask is not None else torch.ones(observed.shape[:2], dtype=torch.bool,
                                                                           device=observed.device)
         dist = visible_score(posed, scales[:, scale_idx], observed, mask, score, rotations[:, pose_idx], up)
+    return dist, pose_idx, scale_idx
+
+
+def select_hypotheses(shapes: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor,
+                      scales: torch.Tensor, observed: torch.Tensor, observed_mask: torch.Tensor | None = None,
+                      pairing: str = "all", score: ScoreConfig | None = None, up: torch.Tensor | None = None
+                      ) -> Selection:
+    """Choose each instance's (pose, scale) pair with the smallest Chamfer distance to its cloud.
+
+    Args:
+        shapes: (K, M, 3) reconstructed canonical shapes (NOCS frame).
+        rotations: (K, G, 3, 3), translations (K, G, 3): the pose hypotheses.
+        scales: (K, G) scale hypotheses (metres).
+        observed: (K, N, 3) partial clouds (camera frame), observed_mask (K, N).
+        pairing: "all" scores the G x G pairs of Eq. 14, "diagonal" only i = j.
+        score: None or kind "chamfer" is Eq. 13; kind "visible" is ``pose_score.visible_score``
+            (visible surface, truncated means, optional upright term with ``up`` (K, 3), the
+            world's up axis in the camera frame). ``distance`` holds whichever was minimised.
+    """
+    k = scales.shape[0]
+    dist, pose_idx, scale_idx = score_pairs(shapes, rotations, translations, scales, observed, observed_mask,
+                                            pairing, score, up)
     best = dist.argmin(dim=1)
     rows = torch.arange(k, device=shapes.device)
     pi, si = pose_idx[best], scale_idx[best]

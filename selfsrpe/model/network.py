@@ -30,7 +30,8 @@ from selfsrpe.diffusion.schedule import VarianceSchedule
 from selfsrpe.model.config import ModelConfig
 from selfsrpe.model.denoiser import Denoiser, RefinedDenoiser
 from selfsrpe.model.embedding import masked_max, shared_mlp
-from selfsrpe.model.hypotheses import Selection, select_hypotheses
+from selfsrpe.model.hypotheses import Selection, score_pairs, select_hypotheses
+from selfsrpe.model.pose_refinement import refine_poses
 from selfsrpe.model.point_ops import farthest_point_sample, gather_points
 from selfsrpe.model.pose_heads import PoseHypothesisHead, ScaleHypothesisHead
 from selfsrpe.model.sampling import kept_mask
@@ -62,6 +63,7 @@ class Estimate:
 
     shape: torch.Tensor
     selection: Selection
+    posed_shape: torch.Tensor | None = None  # (K, M', 3) the shape the pose was fitted with (its extents: the box)
 
     @property
     def rotation(self) -> torch.Tensor:
@@ -130,7 +132,10 @@ class SelfSRPE(nn.Module):
         """The shape/observation latent f (K, latent_channels) from F_4 and the final prior features."""
         last = encoded.stages[-1]
         pooled = masked_max(last.features, last.mask[..., None], dim=1)
-        return self.latent(torch.cat([pooled, last.prior_features.mean(1)], -1))
+        latent = self.latent(torch.cat([pooled, last.prior_features.mean(1)], -1))
+        if not self.config.ablation.latent_condition:  # ablation: the condition carries nothing
+            return torch.zeros_like(latent)
+        return latent
 
     def hypotheses(self, encoded: EncoderOutput, centroid: torch.Tensor, extent: torch.Tensor) -> Hypotheses:
         """One (R, t, s) per group element from the last stage's group and invariant features."""
@@ -188,12 +193,24 @@ class SelfSRPE(nn.Module):
         hyp = self.hypotheses(encoded, centroid, extent)
         latent = self.latent_code(encoded) if self.refined is not None else None
         shapes = self.reconstruct(batch.priors, latent, sampler, generator=generator)
-        scored_shapes, observed, observed_mask = shapes, batch.points, batch.mask
+        pose_shape = shapes if self.config.pose_shape == "reconstruction" else batch.priors
+        scored_shapes, observed, observed_mask = pose_shape, batch.points, batch.mask
         if self.config.selection_points:
             n = self.config.selection_points
-            scored_shapes = gather_points(shapes, farthest_point_sample(shapes, min(n, shapes.shape[1])))
+            scored_shapes = gather_points(pose_shape, farthest_point_sample(pose_shape, min(n, pose_shape.shape[1])))
             keep = farthest_point_sample(batch.points, min(n, batch.points.shape[1]), batch.mask)
             observed, observed_mask = gather_points(batch.points, keep), kept_mask(batch.mask, keep)
         selection = select_hypotheses(scored_shapes, hyp.rotations, hyp.translations, hyp.scales, observed,
                                       observed_mask, pairing=self.config.pairing, score=self.config.score, up=up)
-        return Estimate(shape=shapes, selection=selection)
+        refinement = self.config.refinement
+        if refinement.steps > 0 and self.config.score.kind == "visible":
+            dist, pose_idx, scale_idx = score_pairs(scored_shapes, hyp.rotations, hyp.translations, hyp.scales,
+                                                    observed, observed_mask, self.config.pairing, self.config.score, up)
+            top = dist.topk(min(refinement.top_k, dist.shape[1]), dim=1, largest=False).indices  # (K, k)
+            rows = torch.arange(len(top))[:, None]
+            # refined on every point (the subsets above only rank the 3600 pairs)
+            R, t, s, d = refine_poses(pose_shape, hyp.rotations[rows, pose_idx[top]],
+                                      hyp.translations[rows, pose_idx[top]], hyp.scales[rows, scale_idx[top]],
+                                      batch.points, batch.mask, self.config.score, up, refinement)
+            selection = dataclasses.replace(selection, rotation=R, translation=t, scale=s, distance=d)
+        return Estimate(shape=shapes, selection=selection, posed_shape=pose_shape)

@@ -235,3 +235,39 @@ def test_cli_trains_and_reports_bad_input(clean_dataset, tmp_path, capsys):
     assert (tmp_path / "run" / "model.pt").is_file()
     assert main(["train", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r2"), "--config", str(cfg)]) == 2
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_refinement_descends_the_selection_score_from_a_perturbed_pose():
+    from selfsrpe.model.pose_refinement import RefinementConfig, _exp_so3, refine_poses
+
+    g = torch.Generator().manual_seed(3)
+    shape = (torch.rand(1, 300, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([0.3, 0.8, 0.5], dtype=torch.float64)
+    R = torch.eye(3, dtype=torch.float64)[None, None]
+    t = torch.tensor([[[0.0, 0.0, 0.9]]], dtype=torch.float64)
+    s = torch.full((1, 1), 0.2, dtype=torch.float64)
+    posed = pose_shapes(shape, R, t, s)
+    observed = posed[0, 0][visible_mask(posed, s)[0, 0]][None]
+    mask = torch.ones(observed.shape[:2], dtype=torch.bool)
+    score = ScoreConfig(kind="visible")
+    R0 = _exp_so3(torch.tensor([[[0.05, -0.08, 0.04]]], dtype=torch.float64)) @ R
+    t0, s0 = t + torch.tensor([0.01, -0.008, 0.012], dtype=torch.float64), s * 1.1
+    start = visible_score(pose_shapes(shape, R0, t0, s0), s0, observed, mask, score)[0, 0]
+    Rr, tr, sr, d = refine_poses(shape, R0, t0, s0, observed, mask, score, None, RefinementConfig(steps=60, learning_rate=0.01))
+    assert float(d[0]) < 0.3 * float(start)
+    assert float((tr[0] - t[0, 0]).norm()) < float((t0[0, 0] - t[0, 0]).norm())
+    angle = torch.arccos(((Rr[0] * R[0, 0]).sum() - 1).clamp(-2, 2) / 2)
+    angle0 = torch.arccos(((R0[0, 0] * R[0, 0]).sum() - 1).clamp(-2, 2) / 2)
+    assert float(angle) < float(angle0)
+    _, _, _, unchanged = refine_poses(shape, R0, t0, s0, observed, mask, score, None, RefinementConfig(steps=0))
+    assert torch.allclose(unchanged[0], start)
+
+
+def test_latent_condition_off_gives_zero_latents():
+    from selfsrpe.model.config import AblationConfig
+    from selfsrpe.model.network import SelfSRPE
+    from tests.selfsrpe.model_fixtures import random_batch
+
+    cfg = dataclasses.replace(TINY, ablation=AblationConfig(latent_condition=False))
+    model = SelfSRPE.initialised(cfg, 0)
+    encoded, _, _ = model.encode(random_batch(torch.float32))
+    assert torch.count_nonzero(model.latent_code(encoded)) == 0

@@ -1,0 +1,89 @@
+"""Test-time refinement: continue minimising the selection score from the best hypotheses.
+
+Eq. 14 picks the best of the G x G hypothesis pairs; the hypotheses are only as precise as the
+pose head. Here the ``top_k`` best pairs of each instance are refined by gradient descent on the
+same score that selected them (``pose_score.visible_score`` with the reconstructed shape, its
+upright term included) over a rotation increment (axis-angle, applied on the left), a translation
+increment (in RMS radii of the cloud) and a log-scale increment; the visibility mask is recomputed
+at every step (held fixed within it). The refined pair with the lowest score wins. This is our
+addition (docs/training.md); ``steps = 0`` is the paper's selection.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from simgen.config import ConfigError
+from selfsrpe.geometry.transforms import skew_torch
+from selfsrpe.model.pose_score import ScoreConfig, visible_score
+
+
+@dataclasses.dataclass(frozen=True)
+class RefinementConfig:
+    """steps: gradient steps (0 = off); top_k: hypotheses refined per instance; learning_rate: Adam's."""
+
+    steps: int = 0
+    top_k: int = 4
+    learning_rate: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.steps < 0 or self.top_k < 1 or self.learning_rate <= 0:
+            raise ConfigError(f"refinement: need steps >= 0, top_k >= 1, learning_rate > 0, got {self}")
+
+
+def _exp_so3(w: torch.Tensor) -> torch.Tensor:
+    """(..., 3) axis-angle vectors -> (..., 3, 3) rotations (Rodrigues, smooth at 0)."""
+    theta2 = (w * w).sum(-1, keepdim=True)[..., None]
+    theta = theta2.clamp_min(1e-12).sqrt()
+    K = skew_torch(w)
+    small = theta2 < 1e-8
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2.clamp_min(1e-12))
+    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand(K.shape)
+    return eye + a * K + b * (K @ K)
+
+
+def refine_poses(shapes: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor, scales: torch.Tensor,
+                 observed: torch.Tensor, mask: torch.Tensor, score: ScoreConfig, up: torch.Tensor | None,
+                 config: RefinementConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Refine H candidate poses per instance and keep each instance's best.
+
+    Args:
+        shapes: (K, M, 3) canonical shapes (NOCS); rotations (K, H, 3, 3), translations (K, H, 3) m,
+            scales (K, H) m: the candidates; observed (K, N, 3), mask (K, N); up (K, 3) or None.
+    Returns:
+        rotation (K, 3, 3), translation (K, 3), scale (K,), score (K,) of the best refined candidate.
+    """
+    k, h = scales.shape
+    w = mask.to(observed.dtype)
+    centre = (observed * w[..., None]).sum(1) / w.sum(1, keepdim=True).clamp_min(1.0)
+    rms = ((((observed - centre[:, None]) ** 2).sum(-1) * w).sum(1) / w.sum(1).clamp_min(1.0)).sqrt().clamp_min(1e-6)
+    omega = torch.zeros(k, h, 3, dtype=observed.dtype, requires_grad=True)
+    delta = torch.zeros(k, h, 3, dtype=observed.dtype, requires_grad=True)
+    log_s = torch.zeros(k, h, dtype=observed.dtype, requires_grad=True)
+    optimiser = torch.optim.Adam([omega, delta, log_s], lr=config.learning_rate)
+
+    def current():
+        R = _exp_so3(omega) @ rotations
+        t = translations + delta * rms[:, None, None]
+        s = scales * log_s.exp()
+        return R, t, s
+
+    def evaluate(R, t, s):
+        posed = s[..., None, None] * torch.einsum("khij,kmj->khmi", R, shapes) + t[:, :, None, :]
+        return visible_score(posed, s, observed, mask, score, R, up)
+
+    with torch.enable_grad():
+        for _ in range(config.steps):
+            optimiser.zero_grad()
+            values = evaluate(*current())
+            values.sum().backward()
+            optimiser.step()
+    with torch.no_grad():
+        R, t, s = current()
+        values = evaluate(R, t, s)
+        best = values.argmin(1)
+        rows = torch.arange(k)
+        return R[rows, best], t[rows, best], s[rows, best], values[rows, best]
