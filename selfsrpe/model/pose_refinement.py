@@ -22,11 +22,13 @@ from selfsrpe.model.pose_score import ScoreConfig, visible_score
 
 @dataclasses.dataclass(frozen=True)
 class RefinementConfig:
-    """steps: gradient steps (0 = off); top_k: hypotheses refined per instance; learning_rate: Adam's."""
+    """steps: gradient steps (0 = off); top_k: hypotheses refined per instance; learning_rate: Adam's;
+    refine_scale: also refine the scale (off: the scale head's value is kept)."""
 
     steps: int = 0
     top_k: int = 4
     learning_rate: float = 0.02
+    refine_scale: bool = True
 
     def __post_init__(self) -> None:
         if self.steps < 0 or self.top_k < 1 or self.learning_rate <= 0:
@@ -63,7 +65,8 @@ def refine_poses(shapes: torch.Tensor, rotations: torch.Tensor, translations: to
     omega = torch.zeros(k, h, 3, dtype=observed.dtype, requires_grad=True)
     delta = torch.zeros(k, h, 3, dtype=observed.dtype, requires_grad=True)
     log_s = torch.zeros(k, h, dtype=observed.dtype, requires_grad=True)
-    optimiser = torch.optim.Adam([omega, delta, log_s], lr=config.learning_rate)
+    optimiser = torch.optim.Adam([omega, delta, log_s] if config.refine_scale else [omega, delta],
+                                 lr=config.learning_rate)
 
     def current():
         R = _exp_so3(omega) @ rotations
