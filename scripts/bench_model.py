@@ -207,6 +207,11 @@ def main() -> None:
     parser.add_argument("--piece-repeats", type=int, default=3, help="calls per fast-path piece (median)")
     parser.add_argument("--skip-full", action="store_true", help="skip the 100-step DDPM timing")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--data", help="a simgen dataset: also time the checkpoint (fast sampler) and ICP on the "
+                                       "same scenes of it, in this run (scene_speedup_vs_icp)")
+    parser.add_argument("--checkpoint", default=str(REPO / "checkpoints" / "selfsrpe_tabletop.pt"),
+                        help="trained model for the --data timing (default: the shipped one)")
+    parser.add_argument("--scenes", type=int, default=6, help="scenes of --data timed per estimator")
     args = parser.parse_args()
     if args.train_batch < 1 or args.train_steps < 1 or args.piece_repeats < 1:
         parser.error("--train-batch, --train-steps and --piece-repeats must be >= 1")
@@ -326,7 +331,35 @@ def main() -> None:
         "load_average_1m_start": round(load_start, 2),
         "load_average_1m_end": round(os.getloadavg()[0], 2),
     }
+    if args.data:
+        result["versus_icp"] = time_against_icp(args.data, args.checkpoint, args.scenes)
+        result["scene_speedup_vs_icp"] = result["versus_icp"]["scene_speedup_vs_icp"]
     print(json.dumps(result, indent=1))
+
+
+def time_against_icp(data: str, checkpoint: str, scenes: int) -> dict:
+    """Seconds per scene of the trained model (fast sampler, its own inference settings) and of ICP
+    on the same scenes, one after the other in this process; the ratio is what machines agree on."""
+    from selfsrpe.estimators.icp import IcpEstimator
+    from selfsrpe.estimators.network import NetworkEstimator
+    from simgen.dataset.observation_reader import ObservationReader
+
+    reader = ObservationReader(data)
+    priors = reader.priors()
+    chosen = [reader.scene(i) for i in reader.indices[:scenes]]
+    out = {"data": data, "checkpoint": checkpoint, "scenes": len(chosen),
+           "objects": int(sum(len(v.instance_ids) for sc in chosen for v in sc.views))}
+    for name, estimator in (("network_fast", NetworkEstimator.from_checkpoint(checkpoint, sampler="fast")),
+                            ("icp", IcpEstimator())):
+        estimator.estimate(chosen[0], priors)  # warm-up (caches, first-call costs)
+        with Timed() as timer:
+            for scene in chosen:
+                estimator.estimate(scene, priors)
+        out[f"{name}_s_per_scene"] = round(timer.seconds / len(chosen), 3)
+        out[f"{name}_cpu_share"] = timer.shares()
+    out["scene_speedup_vs_icp"] = round(out["icp_s_per_scene"] / out["network_fast_s_per_scene"], 3)
+    out["target"] = 1.5
+    return out
 
 
 if __name__ == "__main__":

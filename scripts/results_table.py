@@ -30,9 +30,12 @@ METRICS = ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5c
 HEAD = ("IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm", "CD ×10⁻³")
 
 
+NETWORK_SETTINGS = ""  # extra NetworkEstimatorConfig lines for every network row (--network-settings)
+
+
 def _network_config(tmp: Path, sampler: str, upright: bool) -> Path:
     path = tmp / f"network_{sampler}_{'up' if upright else 'noup'}.yaml"
-    path.write_text(f"sampler: {sampler}\n" + ("" if upright else "upright_weight: 0.0\n"))
+    path.write_text(f"sampler: {sampler}\n" + ("" if upright else "upright_weight: 0.0\n") + NETWORK_SETTINGS)
     return path
 
 
@@ -45,8 +48,14 @@ def main(argv=None) -> int:
     parser.add_argument("--max-scenes", type=int)
     parser.add_argument("--no-upright", action="store_true", help="networks and ICP without the upright term")
     parser.add_argument("--skip-full", action="store_true", help="leave out the full (T-step) sampler row")
-    parser.add_argument("--rows", help="comma-separated subset of row names to (re)compute")
+    parser.add_argument("--rows", help="\";\"-separated subset of row labels to (re)compute")
+    parser.add_argument("--network-settings", default="",
+                        help='NetworkEstimatorConfig overrides for every network row, ";"-separated, '
+                             'e.g. "refinement_steps: 30;pose_shape: prior"')
+    parser.add_argument("--full-max-scenes", type=int, help="scenes for the full-sampler row (default: --max-scenes)")
     args = parser.parse_args(argv)
+    global NETWORK_SETTINGS
+    NETWORK_SETTINGS = "".join(part.strip() + "\n" for part in args.network_settings.split(";") if part.strip())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp())
@@ -63,14 +72,15 @@ def main(argv=None) -> int:
     if args.supervised_run:
         rows.append(("supervised reference, fast", str(Path(args.supervised_run) / "model.pt"),
                      _network_config(tmp, "fast", upright)))
-    wanted = None if not args.rows else {r.strip() for r in args.rows.split(",")}
+    wanted = None if not args.rows else {r.strip() for r in args.rows.split(";")}
     results = json.loads((out / "results.json").read_text()) if (out / "results.json").exists() else {}
     for label, name, config in rows:
         if wanted is not None and label not in wanted:
             continue
         folder = out / label.replace(" ", "_").replace(",", "").replace("(", "").replace(")", "").replace("+", "plus")
         estimator = make_estimator(name, data_dir=args.data, config=config)
-        result = evaluate_estimator(estimator, args.data, folder, max_scenes=args.max_scenes, overlay_scenes=2)
+        scenes = args.full_max_scenes if label.endswith(", full") and args.full_max_scenes else args.max_scenes
+        result = evaluate_estimator(estimator, args.data, folder, max_scenes=scenes, overlay_scenes=2)
         metrics = json.loads((folder / "metrics.json").read_text())
         results[label] = {"estimator": name, "config": None if config is None else Path(config).read_text(),
                           "mean": metrics["mean"], "nocs_mean": metrics["protocols"]["nocs"]["mean"],
@@ -86,7 +96,7 @@ def main(argv=None) -> int:
     for label, r in results.items():
         cells = ["–" if r["mean"].get(m) is None else f"{r['mean'][m]:.2f}" if m == "chamfer" else f"{r['mean'][m]:.1f}"
                  for m in METRICS]
-        lines.append(f"| {label} | " + " | ".join(cells) + f" | {r['seconds_per_object']:.2f} |")
+        lines.append(f"| {label} ({r['scenes']} scenes) | " + " | ".join(cells) + f" | {r['seconds_per_object']:.2f} |")
     for metric in ("iou50", "5deg5cm", "10deg5cm"):
         categories = sorted(next(iter(results.values()))["per_category"])
         lines += ["", f"**{metric} per category**", "", "| estimator | " + " | ".join(categories) + " |",
