@@ -122,9 +122,14 @@ def variants(base: TrainingConfig) -> dict[str, TrainingConfig]:
     return {r.name: variant(base, r.name) for r in ROWS}
 
 
+#: The shipped model's inference settings (README, docs/training.md): pose the prior, refine 30 steps.
+SHIPPED_INFERENCE = {"refinement_steps": 30, "pose_shape": "prior"}
+
+
 def estimator_settings(row: str) -> dict:
-    """The NetworkEstimatorConfig of row ``row``: the fast sampler; the trained upright weight or 0."""
-    settings = {"sampler": "fast"}
+    """The NetworkEstimatorConfig of row ``row``: the fast sampler with the shipped model's inference
+    settings; the trained upright weight or 0."""
+    settings = {"sampler": "fast", **SHIPPED_INFERENCE}
     if not ROW_BY_NAME[row].upright_at_eval:
         settings["upright_weight"] = 0.0
     return settings

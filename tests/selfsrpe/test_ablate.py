@@ -76,10 +76,10 @@ def test_shared_run_and_evaluation_settings(ablate):
     rows = ablate.ROW_BY_NAME
     assert rows["base_only"].run_row == "full" and rows["base_only"].checkpoint == "pretrained.pt"
     assert all(r.run_row == r.name and r.checkpoint == "model.pt" for r in ablate.ROWS if r.name != "base_only")
-    assert ablate.estimator_settings("no_upright") == {"sampler": "fast", "upright_weight": 0.0}
+    assert ablate.estimator_settings("no_upright") == {"sampler": "fast", **ablate.SHIPPED_INFERENCE, "upright_weight": 0.0}
     for r in ablate.ROWS:
         if r.name != "no_upright":
-            assert ablate.estimator_settings(r.name) == {"sampler": "fast"}
+            assert ablate.estimator_settings(r.name) == {"sampler": "fast", **ablate.SHIPPED_INFERENCE}
     assert [r.name for r in ablate.pick_rows("full, no upright term,full")] == ["full", "no_upright"]
     with pytest.raises(SystemExit):
         ablate.pick_rows("no such row")
