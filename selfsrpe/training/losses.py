@@ -77,10 +77,8 @@ class TrainingLoss(nn.Module):
                 latent = model.latent_code(encoded)
                 rows = torch.nonzero(sb.observed & ~sb.labelled).flatten()
                 if len(rows) and winner is not None:
-                    obs_rows = torch.nonzero(sb.observed).flatten()
-                    pick = {int(r): i for i, r in enumerate(obs_rows)}
-                    idx = torch.tensor([pick[int(r)] for r in rows])
-                    w = winner[idx]
+                    # winner is indexed over the observed rows: each row's position among them
+                    w = winner[torch.searchsorted(torch.nonzero(sb.observed).flatten(), rows)]
                     R = hyp.rotations[rows, w].detach()
                     t = hyp.translations[rows, w].detach()
                     s = hyp.scales[rows, w].detach()
