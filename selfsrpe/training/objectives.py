@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from selfsrpe.model.hypotheses import pose_shapes
@@ -107,6 +106,3 @@ def fit_stretch(canonical: torch.Tensor, mask: torch.Tensor, prior: torch.Tensor
     lo, hi = shape.min(1).values, shape.max(1).values
     return (shape - ((lo + hi) / 2)[:, None]) / (hi - lo).norm(dim=-1).clamp_min(1e-9)[:, None, None]
 
-
-def symmetric_mask(categories: list[str], symmetric_categories: frozenset[str]) -> torch.Tensor:
-    return torch.as_tensor(np.array([c in symmetric_categories for c in categories], dtype=bool))

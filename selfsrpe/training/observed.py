@@ -15,9 +15,11 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from simgen.dataset.observation_reader import ObservationReader
+from selfsrpe.model.pose_score import up_in_camera
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,8 +64,7 @@ class ObservedPool:
             scenes += [(d, reader, i) for i in reader.indices]
         for d, reader, index in tqdm(scenes, desc="reading observations", unit="scene", disable=not progress):
             for v, view in enumerate(reader.scene(index).views):
-                up = view.camera_to_world[2, :3].astype(np.float64)
-                up = up / np.linalg.norm(up)
+                up = up_in_camera(torch.as_tensor(view.camera_to_world, dtype=torch.float64)).numpy()
                 for i, iid in enumerate(view.instance_ids):
                     pts = np.asarray(view.points[i], np.float32)
                     keep = np.isfinite(pts).all(1) & np.isfinite(view.normals[i]).all(1)
