@@ -1,0 +1,226 @@
+"""Per-instance parallel-jaw grasp sets in the object frame, from an estimated shape.
+
+Object frame: the NOCS axes (y up for upright categories) with the NOCS origin, in metres: a
+point ``p_obj = scale * p_nocs``, so ``p_cam = rotation @ p_obj + translation`` with the
+estimate's rigid part. The grasps are derived from the shape the estimate carries (the category
+prior for the centroid and ICP baselines, the network's reconstruction, the true shape for the
+oracle), never from a ground-truth mesh read here.
+
+Grasp frame (``simgen.envs.gripper_geometry``): origin at the TCP, midway between the finger
+pads, 1 cm behind the fingertips; z the approach direction (gripper -> object); y the closing
+axis (pads at y = ±width / 2); x = y × z. A grasp pose is the (4, 4) grasp -> object transform.
+
+Generator (vectorised numpy, some tens of milliseconds per instance for 512 shape points):
+
+1. Approach directions z: the 6 axis directions and the 8 cube diagonals of the object frame;
+   closing axes y at ``closing_angles`` angles in [0, pi) about each z.
+2. Lateral offsets of the TCP line along y, ``lateral_step`` apart across the shape, so
+   off-centre pinches (a bowl's wall, a mug's rim, a laptop's edge) exist beside centred ones.
+3. Depth: the fingertips go ``reach`` past the first shape point met along z inside the closing
+   footprint (|x| <= finger_width / 2, |y| < max_opening / 2), capped at the last one (the
+   object's far side).
+4. Contact: the shape points between the pads at full opening (|x| <= finger_width / 2, z
+   within the fingers' span, |y| < max_opening / 2). A candidate needs ``min_points`` of them
+   and a contact width (their extent along y) in [``min_contact_width``, max_opening -
+   ``max_contact_clearance``]. The TCP is then moved to the middle of the contact and the
+   opening set to the contact width plus ``width_clearance`` a side (rounded up to
+   ``width_quantum``, at most max_opening).
+5. Collision: no shape point inside the palm or finger boxes (``GripperGeometry.points_inside``)
+   at that opening.
+
+Quality in [0, 1], the mean of: support (points between the pads over the best candidate's),
+centrality (Gaussian in the TCP's distance to the shape's box centre, sigma = a quarter of the
+box diagonal) and the category's emphasis (``category_emphasis``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
+from simgen.transforms import make_transform
+
+#: Categories that stand upright in the NOCS frame (y up), so top-down is approach along -y.
+UPRIGHT_CATEGORIES = frozenset({"bottle", "bowl", "can", "mug"})
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspSetConfig:
+    """Settings of ``make_grasp_set`` (lengths in metres)."""
+
+    closing_angles: int = 4
+    lateral_step: float = 0.015
+    reach: tuple[float, ...] = (0.02, 0.035)
+    min_points: int = 4
+    min_contact_width: float = 0.005
+    max_contact_clearance: float = 0.01
+    width_clearance: float = 0.01
+    width_quantum: float = 0.005
+    shape_points: int = 512
+    collision_margin: float = 0.0
+
+
+@dataclasses.dataclass
+class GraspSet:
+    """G grasps of one instance, best quality first.
+
+    Attributes:
+        poses: (G, 4, 4) float64 grasp -> object transforms (object frame: NOCS axes, metres).
+        widths: (G,) float64 opening widths, metres.
+        quality: (G,) float64 in [0, 1].
+        contact_width: (G,) float64 extent of the shape between the pads along the closing axis, m.
+        support: (G,) int64 shape points between the pads.
+    """
+
+    poses: np.ndarray
+    widths: np.ndarray
+    quality: np.ndarray
+    contact_width: np.ndarray
+    support: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.widths)
+
+    @classmethod
+    def empty(cls) -> "GraspSet":
+        return cls(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
+
+
+def approach_directions() -> np.ndarray:
+    """(14, 3) unit approach directions in the object frame: ±x, ±y, ±z and the 8 diagonals."""
+    axes = np.concatenate([np.eye(3), -np.eye(3)])
+    signs = np.array([[a, b, c] for a in (1, -1) for b in (1, -1) for c in (1, -1)], float) / np.sqrt(3.0)
+    return np.concatenate([axes, signs])
+
+
+def grasp_rotations(directions: np.ndarray, closing_angles: int) -> np.ndarray:
+    """(D * closing_angles, 3, 3) grasp -> object rotations, columns (x, y, z): z each direction,
+    y at angles k * pi / closing_angles about it from a fixed perpendicular, x = y × z."""
+    z = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    helper = np.where(np.abs(z[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    u = np.cross(z, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(z, u)
+    angles = np.arange(closing_angles) * np.pi / closing_angles
+    y = np.cos(angles)[None, :, None] * u[:, None] + np.sin(angles)[None, :, None] * v[:, None]
+    z = np.broadcast_to(z[:, None], y.shape)
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=-1).reshape(-1, 3, 3)
+
+
+def category_emphasis(category: str, rotations: np.ndarray, contact_width: np.ndarray,
+                      points: np.ndarray) -> np.ndarray:
+    """(G,) in [0, 1]: how much a category favours each grasp (rotations (G, 3, 3), object frame).
+
+    Upright categories: top-down (approach along -y) 1, side 0.5, from below 0. Laptop: thin
+    pinches of the lid or base (contact width < 3 cm) 1, others 0.3. Camera: closing across its
+    thinnest box axis (|y . thin axis|). Others 0.5.
+    """
+    approach, closing = rotations[:, :, 2], rotations[:, :, 1]
+    if category in UPRIGHT_CATEGORIES:
+        return 0.5 * (1.0 - approach[:, 1])
+    if category == "laptop":
+        return np.where(contact_width < 0.03, 1.0, 0.3)
+    if category == "camera":
+        thin_axis = np.argmin(points.max(axis=0) - points.min(axis=0))
+        return np.abs(closing[:, thin_axis])
+    return np.full(len(rotations), 0.5)
+
+
+def _between_pads(q: np.ndarray, half_width: np.ndarray, gripper: GripperGeometry) -> np.ndarray:
+    """(C, N) bool: grasp-frame points q (C, N, 3) in the closing region at half-openings (C,)."""
+    z_low = gripper.tip_beyond_tcp - gripper.finger_length
+    return ((np.abs(q[..., 0]) <= gripper.finger_width / 2) & (q[..., 2] >= z_low)
+            & (q[..., 2] <= gripper.tip_beyond_tcp) & (np.abs(q[..., 1]) < half_width[:, None]))
+
+
+def _extent(values: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row-wise min and max of ``values`` (C, N) where ``mask``; +inf / -inf for empty rows."""
+    return np.where(mask, values, np.inf).min(axis=1), np.where(mask, values, -np.inf).max(axis=1)
+
+
+def gripper_bounds(gripper: GripperGeometry, width: float, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) low and high corners, grasp frame, of the box around the palm and fingers at ``width``."""
+    boxes = gripper.boxes(width)
+    low = np.min([c - h for c, h in boxes], axis=0) - margin
+    high = np.max([c + h for c, h in boxes], axis=0) + margin
+    return low, high
+
+
+def gripper_collides(q: np.ndarray, widths: np.ndarray, gripper: GripperGeometry, margin: float = 0.0) -> np.ndarray:
+    """(C,) int: how many of the grasp-frame points q (C, N, 3) lie inside the gripper boxes
+    (``GripperGeometry.points_inside``) at each candidate's opening (C,). Only the points inside
+    the gripper's bounding box (at full opening) are handed to ``points_inside``."""
+    low, high = gripper_bounds(gripper, gripper.max_opening, margin)
+    near = np.all((q >= low) & (q <= high), axis=-1)  # (C, N)
+    counts = np.zeros(len(q), dtype=np.int64)
+    rows, cols = np.nonzero(near)
+    for width in np.unique(widths[rows]):
+        pick = widths[rows] == width
+        inside = gripper.points_inside(q[rows[pick], cols[pick]], float(width), margin=margin)
+        counts += np.bincount(rows[pick][inside], minlength=len(q))
+    return counts
+
+
+def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: GripperGeometry = FRANKA_LIKE,
+                   config: GraspSetConfig = GraspSetConfig()) -> GraspSet:
+    """The grasps of one instance from its NOCS shape (N, 3) and scale (m); see the module docstring."""
+    shape = np.asarray(shape, dtype=np.float64).reshape(-1, 3)
+    if len(shape) == 0 or not scale > 0:
+        return GraspSet.empty()
+    stride = (np.arange(min(config.shape_points, len(shape))) * len(shape)) // min(config.shape_points, len(shape))
+    points = shape[stride] * float(scale)
+    centre = (points.max(axis=0) + points.min(axis=0)) / 2
+    diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    rotations = grasp_rotations(approach_directions(), config.closing_angles)  # (F, 3, 3)
+    # float32 for the (candidates, points) work: millimetre decisions, half the memory traffic
+    local = np.einsum("nj,fjk->fnk", points - centre, rotations).astype(np.float32)  # (F, N, 3) about the centre
+
+    reach_half = np.max(np.linalg.norm(points - centre, axis=1))
+    steps = int(np.floor(reach_half / config.lateral_step))
+    offsets = config.lateral_step * np.arange(-steps, steps + 1)  # (O,)
+    half_open = gripper.max_opening / 2
+    y_rel = local[:, None, :, 1] - offsets[None, :, None]  # (F, O, N)
+    footprint = (np.abs(local[:, None, :, 0]) <= gripper.finger_width / 2) & (np.abs(y_rel) < half_open)
+    first, last = (np.where(footprint, local[:, None, :, 2], s * np.inf) for s in (1, -1))
+    first, last = first.min(axis=2), last.max(axis=2)  # (F, O)
+    tips = np.minimum(first[..., None] + np.asarray(config.reach)[None, None], last[..., None])  # (F, O, D)
+    f_idx, o_idx, d_idx = np.nonzero(np.isfinite(tips))
+    if len(f_idx) == 0:
+        return GraspSet.empty()
+    tcp = np.stack([np.zeros(len(f_idx)), offsets[o_idx], tips[f_idx, o_idx, d_idx] - gripper.tip_beyond_tcp], axis=1)
+    q = local[f_idx] - tcp[:, None, :].astype(np.float32)  # (C, N, 3) points in each candidate's grasp frame
+
+    between = _between_pads(q, np.full(len(q), half_open), gripper)
+    low, high = _extent(q[..., 1], between)
+    contact = high - low
+    max_contact = gripper.max_opening - config.max_contact_clearance
+    keep = (between.sum(axis=1) >= config.min_points) & (contact >= config.min_contact_width) & (contact <= max_contact)
+    if not keep.any():
+        return GraspSet.empty()
+    f_idx, tcp, q, low, high, contact = f_idx[keep], tcp[keep], q[keep], low[keep], high[keep], contact[keep]
+    shift = (low + high) / 2  # centre the TCP on the contact
+    tcp[:, 1] += shift
+    q[..., 1] -= shift[:, None]
+    widths = np.minimum(gripper.max_opening,
+                        np.ceil((contact + 2 * config.width_clearance) / config.width_quantum - 1e-9) * config.width_quantum)
+
+    collides = gripper_collides(q, widths, gripper, config.collision_margin) > 0
+    between = _between_pads(q, widths / 2, gripper)
+    low, high = _extent(q[..., 1], between)
+    support = between.sum(axis=1)
+    keep = ~collides & (support >= config.min_points) & (high - low <= max_contact)
+    if not keep.any():
+        return GraspSet.empty()
+    f_idx, tcp, widths, support, contact = f_idx[keep], tcp[keep], widths[keep], support[keep], (high - low)[keep]
+
+    R = rotations[f_idx]
+    positions = centre + np.einsum("cjk,ck->cj", R, tcp)
+    centrality = np.exp(-0.5 * (np.linalg.norm(positions - centre, axis=1) / (0.25 * diagonal)) ** 2)
+    quality = (support / support.max() + centrality + category_emphasis(category, R, contact, points)) / 3
+    order = np.argsort(-quality, kind="stable")
+    poses = np.stack([make_transform(R[i], positions[i]) for i in order]) if len(order) else np.zeros((0, 4, 4))
+    return GraspSet(poses=poses, widths=widths[order], quality=quality[order], contact_width=contact[order],
+                    support=support[order].astype(np.int64))
