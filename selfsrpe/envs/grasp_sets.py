@@ -18,7 +18,8 @@ Generator (vectorised numpy, some tens of milliseconds per instance for 512 shap
    off-centre pinches (a bowl's wall, a mug's rim, a laptop's edge) exist beside centred ones.
 3. Depth: the fingertips go ``reach`` past the first shape point met along z inside the closing
    footprint (|x| <= finger_width / 2, |y| < max_opening / 2), capped at the last one (the
-   object's far side).
+   object's far side); a candidate whose tips would go less than ``min_reach`` past the first
+   point (a thin plate met face-on) is dropped.
 4. Contact: the shape points between the pads at full opening (|x| <= finger_width / 2, z
    within the fingers' span, |y| < max_opening / 2). A candidate needs ``min_points`` of them
    and a contact width (their extent along y) in [``min_contact_width``, max_opening -
@@ -26,6 +27,7 @@ Generator (vectorised numpy, some tens of milliseconds per instance for 512 shap
    opening set to the contact width plus ``width_clearance`` a side (rounded up to
    ``width_quantum``, at most max_opening).
 5. Collision: no shape point inside the palm or finger boxes (``GripperGeometry.points_inside``)
+   grown by ``collision_margin`` (3 mm: shape samples are sparse, about one per cm^2 on a bowl)
    at that opening.
 
 Quality in [0, 1], the mean of: support (points between the pads over the best candidate's),
@@ -53,13 +55,14 @@ class GraspSetConfig:
     closing_angles: int = 4
     lateral_step: float = 0.015
     reach: tuple[float, ...] = (0.02, 0.035)
+    min_reach: float = 0.01
     min_points: int = 4
     min_contact_width: float = 0.005
     max_contact_clearance: float = 0.01
     width_clearance: float = 0.01
     width_quantum: float = 0.005
     shape_points: int = 512
-    collision_margin: float = 0.0
+    collision_margin: float = 0.003
 
 
 @dataclasses.dataclass
@@ -187,7 +190,8 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     first, last = (np.where(footprint, local[:, None, :, 2], s * np.inf) for s in (1, -1))
     first, last = first.min(axis=2), last.max(axis=2)  # (F, O)
     tips = np.minimum(first[..., None] + np.asarray(config.reach)[None, None], last[..., None])  # (F, O, D)
-    f_idx, o_idx, d_idx = np.nonzero(np.isfinite(tips))
+    # Fingertips that only touch the first surface (a thin plate met face-on) hold nothing.
+    f_idx, o_idx, d_idx = np.nonzero(np.isfinite(tips) & (tips >= first[..., None] + config.min_reach))
     if len(f_idx) == 0:
         return GraspSet.empty()
     tcp = np.stack([np.zeros(len(f_idx)), offsets[o_idx], tips[f_idx, o_idx, d_idx] - gripper.tip_beyond_tcp], axis=1)

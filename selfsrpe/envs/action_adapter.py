@@ -1,0 +1,207 @@
+"""From a discrete grasp choice (instance slot, grasp index) to the grasping env's world action.
+
+World action (``simgen.envs``): float32 (7,) ``[x, y, z, rx, ry, rz, width]``, the TCP position
+in the world (m), the rotation vector (rad) of the grasp frame -> world and the opening (m).
+The world grasp is ``camera_to_world @ [R | t] @ grasp_in_object`` with ``R, t`` the rigid part
+of the slot's estimate (``p_cam = R @ p_obj + t``, ``p_obj = scale * p_nocs``) and
+``grasp_in_object`` from ``selfsrpe.envs.grasp_sets`` (grasp frame: TCP origin, z approach,
+y closing, x = y × z).
+
+Feasibility against what the camera saw (``GraspFeasibility``), in this order:
+
+1. ``from_below``: the approach z has a world z component above ``max_approach_up`` (0.3, about
+   17° above horizontal): the arm would have to come from under the object.
+2. ``outside_action_space``: the action is outside the env's action Box.
+3. ``below_table``: a corner of a gripper box, at any checked pose, lies below
+   ``table_clearance`` (2 mm) in world z.
+4. ``collision``: more than ``collision_tolerance`` points of the observed scene cloud (the whole
+   depth image back-projected to the world, subsampled) lie inside the gripper boxes, grown by
+   ``collision_margin``, at one of ``approach_checks`` poses from the pre-grasp
+   (``pregrasp_distance`` back along grasp z, as the env's attempt) to the final pose.
+
+Ranking: ``quality_weight * grasp quality + estimate_weight * estimate score + topdown_weight *
+max(0, -approach_z_world)`` (a top-down approach has approach_z_world = -1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from gymnasium import spaces
+from scipy.spatial.transform import Rotation
+
+from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, gripper_bounds, make_grasp_set
+from simgen import CATEGORIES
+from simgen.camera import backproject
+from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
+from simgen.transforms import apply, invert, make_transform
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspFeasibility:
+    """Settings of the feasibility checks and of the ranking (lengths in metres)."""
+
+    pregrasp_distance: float = 0.05
+    approach_checks: int = 6
+    collision_margin: float = 0.003
+    collision_tolerance: int = 3
+    max_scene_points: int = 20000
+    table_clearance: float = 0.002
+    max_approach_up: float = 0.3
+    quality_weight: float = 0.5
+    estimate_weight: float = 0.25
+    topdown_weight: float = 0.25
+
+
+def scene_cloud(obs: dict, max_points: int = 20000) -> np.ndarray:
+    """(P, 3) float64 world points of the observation's depth image: every pixel with depth > 0,
+    in raster order, subsampled with an even stride to at most ``max_points`` (no randomness)."""
+    depth = np.asarray(obs["depth"], dtype=np.float32)
+    rows, cols = np.nonzero(depth > 0)
+    if len(rows) > max_points:
+        pick = (np.arange(max_points) * len(rows)) // max_points
+        rows, cols = rows[pick], cols[pick]
+    camera_points = backproject(depth, np.asarray(obs["intrinsics"], np.float64), rows, cols).astype(np.float64)
+    return apply(np.asarray(obs["camera_to_world"], np.float64), camera_points)
+
+
+def object_to_world(obs: dict, slot: int) -> np.ndarray:
+    """(4, 4) rigid object -> world transform of slot ``slot``'s estimate (object frame: NOCS axes,
+    metres): ``camera_to_world @ [R | t]``."""
+    estimate = obs["estimate"]
+    object_to_camera = make_transform(np.asarray(estimate["rotation"][slot], np.float64),
+                                      np.asarray(estimate["translation"][slot], np.float64))
+    return np.asarray(obs["camera_to_world"], np.float64) @ object_to_camera
+
+
+def pose_to_action(grasp_to_world: np.ndarray, width: float) -> np.ndarray:
+    """(7,) float32 ``[x, y, z, rotvec, width]`` of a (4, 4) grasp -> world pose."""
+    rotvec = Rotation.from_matrix(grasp_to_world[:3, :3]).as_rotvec()
+    return np.concatenate([grasp_to_world[:3, 3], rotvec, [width]]).astype(np.float32)
+
+
+def action_to_pose(action: np.ndarray) -> tuple[np.ndarray, float]:
+    """The (4, 4) grasp -> world pose and the width of a (7,) action (inverse of ``pose_to_action``)."""
+    action = np.asarray(action, dtype=np.float64)
+    return make_transform(Rotation.from_rotvec(action[3:6]).as_matrix(), action[:3]), float(action[6])
+
+
+class GraspActionAdapter:
+    """Turns (slot, grasp index) into an env action and checks grasps against the observed scene.
+
+    Args:
+        action_space: the env's action Box (7,).
+        gripper: the env's gripper geometry.
+        grasp_config: how grasp sets are generated from the estimates.
+        feasibility: the checks and the ranking weights (module docstring).
+    """
+
+    def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
+                 grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility()):
+        self.action_space = action_space
+        self.gripper = gripper
+        self.grasp_config = grasp_config
+        self.feasibility = feasibility
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> "GraspActionAdapter":
+        """An adapter with ``env``'s action space and ``env.unwrapped.gripper``."""
+        return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE), **kwargs)
+
+    # -- grasps of an observation ----------------------------------------------------------------
+
+    def grasp_set(self, obs: dict, slot: int) -> GraspSet:
+        """The grasp set (object frame) of slot ``slot``'s estimate in ``obs["estimate"]``."""
+        if not int(np.asarray(obs["valid"])[slot]):
+            return GraspSet.empty()
+        estimate = obs["estimate"]
+        category = CATEGORIES[int(np.asarray(obs["categories"])[slot])]
+        return make_grasp_set(estimate["shape"][slot], float(estimate["scale"][slot]), category, self.gripper,
+                              self.grasp_config)
+
+    def world_poses(self, obs: dict, slot: int, grasps: GraspSet) -> np.ndarray:
+        """(G, 4, 4) grasp -> world poses of ``grasps`` of slot ``slot``."""
+        return np.einsum("ij,gjk->gik", object_to_world(obs, slot), grasps.poses)
+
+    def action(self, obs: dict, slot: int, grasp_index: int, grasps: GraspSet | None = None) -> np.ndarray:
+        """(7,) float32 env action of grasp ``grasp_index`` of slot ``slot`` (its grasp set is made
+        from ``obs`` unless given)."""
+        grasps = self.grasp_set(obs, slot) if grasps is None else grasps
+        if not 0 <= grasp_index < len(grasps):
+            raise IndexError(f"grasp index {grasp_index}: slot {slot} has {len(grasps)} grasps")
+        pose = self.world_poses(obs, slot, grasps)[grasp_index]
+        return self.clip(pose_to_action(pose, float(grasps.widths[grasp_index])))
+
+    def clip(self, action: np.ndarray) -> np.ndarray:
+        """``action`` clipped into the action space (float32 rounding at its bounds)."""
+        low, high = self.action_space.low, self.action_space.high
+        return np.clip(action, low, high).astype(self.action_space.dtype)
+
+    def scores(self, world_poses: np.ndarray, grasps: GraspSet, estimate_score: float) -> np.ndarray:
+        """(G,) ranking scores (module docstring)."""
+        f = self.feasibility
+        topdown = np.maximum(0.0, -world_poses[:, 2, 2])
+        return f.quality_weight * grasps.quality + f.estimate_weight * float(estimate_score) + f.topdown_weight * topdown
+
+    # -- feasibility -----------------------------------------------------------------------------
+
+    def approach_poses(self, grasp_to_world: np.ndarray) -> np.ndarray:
+        """(A, 4, 4) poses from the pre-grasp to the final pose along the grasp's z."""
+        f = self.feasibility
+        backs = np.linspace(f.pregrasp_distance, 0.0, max(f.approach_checks, 2))
+        poses = np.repeat(grasp_to_world[None], len(backs), axis=0)
+        poses[:, :3, 3] -= backs[:, None] * grasp_to_world[None, :3, 2]
+        return poses
+
+    def cheap_reject(self, grasp_to_world: np.ndarray, width: float) -> str | None:
+        """The reason a grasp fails a check that needs no cloud (``from_below``,
+        ``outside_action_space``, ``below_table``), or None."""
+        f = self.feasibility
+        if grasp_to_world[2, 2] > f.max_approach_up:
+            return "from_below"
+        action = pose_to_action(grasp_to_world, width)
+        tol = 1e-5
+        if np.any(action < self.action_space.low - tol) or np.any(action > self.action_space.high + tol):
+            return "outside_action_space"
+        corners = []
+        for centre, half in self.gripper.boxes(width):
+            signs = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], float)
+            corners.append(centre + signs * half)
+        corners = np.concatenate(corners)
+        for pose in self.approach_poses(grasp_to_world):
+            if np.min(apply(pose, corners)[:, 2]) < f.table_clearance:
+                return "below_table"
+        return None
+
+    def collision_count(self, grasp_to_world: np.ndarray, width: float, cloud: np.ndarray) -> int:
+        """The largest number of ``cloud`` points (P, 3), world, inside the gripper boxes (grown by
+        ``collision_margin``) over the approach poses."""
+        f = self.feasibility
+        q0 = apply(invert(grasp_to_world), cloud)  # grasp frame of the final pose
+        corners_low, corners_high = gripper_bounds(self.gripper, width, f.collision_margin)
+        # Backing off by d along z moves the points to q0 + d e_z: keep those any pose can reach.
+        near = np.all((q0[:, :2] >= corners_low[:2]) & (q0[:, :2] <= corners_high[:2]), axis=1)
+        near &= (q0[:, 2] >= corners_low[2] - f.pregrasp_distance) & (q0[:, 2] <= corners_high[2])
+        q0 = q0[near]
+        worst = 0
+        for back in np.linspace(f.pregrasp_distance, 0.0, max(f.approach_checks, 2)):
+            q = q0 + np.array([0.0, 0.0, back])
+            worst = max(worst, int(self.gripper.points_inside(q, width, margin=f.collision_margin).sum()))
+        return worst
+
+    def reject_reason(self, grasp_to_world: np.ndarray, width: float, cloud: np.ndarray | None) -> str | None:
+        """Why a world grasp is infeasible (module docstring), or None; ``cloud`` None skips the
+        collision check."""
+        reason = self.cheap_reject(grasp_to_world, width)
+        if reason is None and cloud is not None and \
+                self.collision_count(grasp_to_world, width, cloud) > self.feasibility.collision_tolerance:
+            reason = "collision"
+        return reason
+
+    def feasible(self, obs: dict, slot: int, grasps: GraspSet | None = None) -> np.ndarray:
+        """(G,) bool: which grasps of slot ``slot`` pass every check against ``obs``."""
+        grasps = self.grasp_set(obs, slot) if grasps is None else grasps
+        cloud = scene_cloud(obs, self.feasibility.max_scene_points)
+        poses = self.world_poses(obs, slot, grasps)
+        return np.array([self.reject_reason(p, w, cloud) is None for p, w in zip(poses, grasps.widths)], dtype=bool)

@@ -1,0 +1,136 @@
+"""Grasp policies on a wrapped observation (``EstimatorWrapper``): the estimate-driven best grasp
+and the pose-free floor.
+
+``BestGraspPolicy`` makes the grasp set of every valid slot from its estimate, ranks all grasps
+by ``GraspActionAdapter.scores`` and returns the first one, best first, that passes every
+feasibility check (at most ``max_cloud_checks`` cloud checks). Fallbacks, flagged in
+``GraspChoice.fallback``:
+
+- ``"ignore_cloud"``: no ranked grasp passed the cloud check: the best grasp that passes the
+  checks without the cloud (from below, action space, table);
+- ``"centroid_topdown"``: no grasp of any estimate passes even those: ``centroid_topdown_action``
+  on the slot with the most visible pixels;
+- ``"no_instance"``: nothing observed: a top-down grasp 10 cm above the world origin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from gymnasium import spaces
+
+from selfsrpe.envs.action_adapter import GraspActionAdapter, GraspFeasibility, pose_to_action, scene_cloud
+from selfsrpe.envs.grasp_sets import GraspSetConfig
+from selfsrpe.envs.observation_bridge import valid_slots
+from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
+from simgen.transforms import apply, make_transform
+
+
+@dataclasses.dataclass
+class GraspChoice:
+    """What a policy chose.
+
+    Attributes:
+        action: (7,) float32 env action.
+        slot: the observation slot grasped (-1: none).
+        instance_id: its instance id (0: none).
+        grasp_index: index into the slot's grasp set (-1: not from a grasp set).
+        score: the ranking score (0 for the centroid and no-instance fallbacks).
+        feasible: whether it passed every feasibility check.
+        fallback: None, "ignore_cloud", "centroid_topdown" or "no_instance" (module docstring).
+    """
+
+    action: np.ndarray
+    slot: int
+    instance_id: int
+    grasp_index: int
+    score: float
+    feasible: bool
+    fallback: str | None = None
+
+
+def topdown_rotation(closing_axis_xy: np.ndarray) -> np.ndarray:
+    """(3, 3) grasp -> world rotation of a top-down grasp: z = -world z, y = the horizontal
+    closing axis (2,) (normalised here), x = y × z."""
+    y = np.array([closing_axis_xy[0], closing_axis_xy[1], 0.0], dtype=np.float64)
+    y /= np.linalg.norm(y)
+    z = np.array([0.0, 0.0, -1.0])
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def centroid_topdown_action(obs: dict, slot: int | None = None, gripper: GripperGeometry = FRANKA_LIKE,
+                            below_top: float = 0.02, action_space: spaces.Box | None = None) -> np.ndarray:
+    """(7,) float32 pose-free action: a top-down grasp at the world centroid of one instance's cloud.
+
+    ``slot`` defaults to the valid slot with the most visible pixels. The fingers close across the
+    cloud's narrow horizontal direction (perpendicular to the principal axis of its world x-y
+    spread); the TCP sits ``below_top`` under the cloud's highest point, but keeps the fingertips
+    2 mm above the table; the opening is ``gripper.max_opening``. Clipped into ``action_space``
+    when given.
+    """
+    slots = valid_slots(obs)
+    if len(slots) == 0:
+        raise ValueError("centroid_topdown_action: the observation has no valid slot")
+    if slot is None:
+        slot = int(slots[np.argmax(np.asarray(obs["visible_pixels"])[slots])])
+    points = np.asarray(obs["points"][slot], np.float64)
+    points = points[np.any(points != 0, axis=1)]  # zero rows pad a slot
+    if len(points) == 0:
+        raise ValueError(f"centroid_topdown_action: slot {slot} has no points")
+    world = apply(np.asarray(obs["camera_to_world"], np.float64), points)
+    centroid = world.mean(axis=0)
+    spread = world[:, :2] - centroid[:2]
+    _, vectors = np.linalg.eigh(spread.T @ spread)  # ascending eigenvalues: column 0 the narrow axis
+    rotation = topdown_rotation(vectors[:, 0])
+    tcp_z = max(world[:, 2].max() - below_top, gripper.tip_beyond_tcp + 0.002)
+    action = pose_to_action(make_transform(rotation, [centroid[0], centroid[1], tcp_z]), gripper.max_opening)
+    if action_space is not None:
+        action = np.clip(action, action_space.low, action_space.high).astype(np.float32)
+    return action
+
+
+class BestGraspPolicy:
+    """The best-ranked feasible grasp over all instances of a wrapped observation."""
+
+    def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
+                 grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
+                 max_cloud_checks: int = 200):
+        self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility)
+        self.max_cloud_checks = int(max_cloud_checks)
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> "BestGraspPolicy":
+        """A policy with ``env``'s action space and ``env.unwrapped.gripper``."""
+        return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE), **kwargs)
+
+    def __call__(self, obs: dict) -> GraspChoice:
+        adapter = self.adapter
+        slots = valid_slots(obs)
+        if len(slots) == 0:
+            pose = make_transform(topdown_rotation(np.array([0.0, 1.0])), [0.0, 0.0, 0.1])
+            return GraspChoice(adapter.clip(pose_to_action(pose, adapter.gripper.max_opening)), -1, 0, -1, 0.0,
+                               False, "no_instance")
+        candidates = []  # (score, slot, grasp index, pose, width)
+        for slot in slots:
+            grasps = adapter.grasp_set(obs, int(slot))
+            if len(grasps) == 0:
+                continue
+            poses = adapter.world_poses(obs, int(slot), grasps)
+            scores = adapter.scores(poses, grasps, float(obs["estimate"]["score"][slot]))
+            for g in range(len(grasps)):
+                if adapter.cheap_reject(poses[g], float(grasps.widths[g])) is None:
+                    candidates.append((float(scores[g]), int(slot), g, poses[g], float(grasps.widths[g])))
+        ids = np.asarray(obs["instance_ids"])
+        if not candidates:
+            slot = int(slots[np.argmax(np.asarray(obs["visible_pixels"])[slots])])
+            action = centroid_topdown_action(obs, slot, adapter.gripper, action_space=adapter.action_space)
+            return GraspChoice(action, slot, int(ids[slot]), -1, 0.0, False, "centroid_topdown")
+        candidates.sort(key=lambda c: (-c[0], c[1], c[2]))  # ties: lower slot, then lower index
+        cloud = scene_cloud(obs, adapter.feasibility.max_scene_points)
+        for score, slot, g, pose, width in candidates[:self.max_cloud_checks]:
+            if adapter.collision_count(pose, width, cloud) <= adapter.feasibility.collision_tolerance:
+                return GraspChoice(adapter.clip(pose_to_action(pose, width)), slot, int(ids[slot]), g, score, True)
+        score, slot, g, pose, width = candidates[0]
+        return GraspChoice(adapter.clip(pose_to_action(pose, width)), slot, int(ids[slot]), g, score, False,
+                           "ignore_cloud")
