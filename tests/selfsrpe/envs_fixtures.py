@@ -145,7 +145,7 @@ class FakeGraspEnv(gymnasium.Env):
         cam = apply(world_to_camera, np.concatenate(parts))
         depth, mask = splat(cam, np.concatenate(labels), self.K, self.height, self.width)
         K, N0 = self.max_instances, self.n0
-        obs = {"depth": depth, "instance_mask": mask, "intrinsics": self.K,
+        obs = {"depth": depth, "instance_mask": mask, "intrinsics": self.K.copy(),
                "camera_to_world": self.camera_to_world.astype(np.float32),
                "valid": np.zeros(K, np.int8), "instance_ids": np.zeros(K, np.int32),
                "categories": np.zeros(K, np.int64), "points": np.zeros((K, N0, 3), np.float32),
