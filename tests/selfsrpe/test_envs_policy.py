@@ -1,0 +1,60 @@
+"""Policies on a wrapped fake env: the estimate-driven best grasp and the pose-free floor."""
+
+from __future__ import annotations
+
+import numpy as np
+from envs_fixtures import FakeGraspEnv
+
+from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper, action_to_pose, centroid_topdown_action
+from simgen.transforms import apply
+
+
+def world_clouds(obs):
+    valid = obs["valid"].astype(bool)
+    return [apply(obs["camera_to_world"].astype(np.float64), p.astype(np.float64)) for p in obs["points"][valid]]
+
+
+def test_best_grasp_with_the_oracle_is_feasible_and_on_a_can():
+    env = EstimatorWrapper(FakeGraspEnv(ground_truth=True), "oracle", shape_points=512)
+    obs, _ = env.reset(seed=0)
+    choice = BestGraspPolicy.from_env(env)(obs)
+    assert choice.feasible and choice.fallback is None
+    assert env.action_space.contains(choice.action)
+    pose, width = action_to_pose(choice.action)
+    centre = env.unwrapped.centres[choice.instance_id - 1]
+    # The TCP is on the chosen can (6 cm wide, 10 cm tall) and the approach is not from below.
+    assert np.linalg.norm(pose[:2, 3] - centre[:2]) < 0.04
+    assert pose[2, 2] <= 0.3
+    assert 0.06 <= width <= env.unwrapped.gripper.max_opening + 1e-6
+
+
+def test_best_grasp_falls_back_when_every_grasp_collides():
+    env = EstimatorWrapper(FakeGraspEnv(ground_truth=True), "oracle", shape_points=256)
+    obs, _ = env.reset(seed=0)
+    policy = BestGraspPolicy.from_env(env)
+    policy.adapter.feasibility = type(policy.adapter.feasibility)(collision_tolerance=-1)  # any point collides
+    choice = policy(obs)
+    assert not choice.feasible and choice.fallback == "ignore_cloud"
+    assert env.action_space.contains(choice.action)
+    obs["valid"][:] = 0
+    assert policy(obs).fallback == "no_instance"
+
+
+def test_centroid_topdown_closes_across_the_narrow_direction():
+    env = FakeGraspEnv(num_objects=1)
+    obs, _ = env.reset(seed=4)
+    cloud = world_clouds(obs)[0]
+    action = centroid_topdown_action(obs, action_space=env.action_space)
+    assert env.action_space.contains(action)
+    pose, width = action_to_pose(action)
+    np.testing.assert_allclose(pose[:3, 2], [0, 0, -1], atol=1e-6)
+    np.testing.assert_allclose(pose[:2, 3], cloud[:, :2].mean(0), atol=1e-6)
+    assert pose[2, 3] == np.float32(cloud[:, 2].max() - 0.02)
+    assert width == np.float32(env.gripper.max_opening)
+    # An elongated cloud: along world x, so the fingers close along world y.
+    stretched = dict(obs)
+    stretched["points"] = obs["points"].copy()
+    world = cloud * [4.0, 1.0, 1.0]
+    stretched["points"][0] = apply(np.linalg.inv(obs["camera_to_world"].astype(np.float64)), world)
+    pose, _ = action_to_pose(centroid_topdown_action(stretched))
+    assert abs(pose[1, 1]) > 0.99
