@@ -1,7 +1,10 @@
 """From a discrete grasp choice (instance slot, grasp index) to the grasping env's world action.
 
-World action (``simgen.envs``): float32 (7,) ``[x, y, z, rx, ry, rz, width]``, the TCP position
-in the world (m), the rotation vector (rad) of the grasp frame -> world and the opening (m).
+Actions: a world grasp (grasp -> world pose, opening width) becomes the env's (7,) float32 action
+through a codec with ``encode(grasp_to_world, width)`` and ``decode(action)``: the env's own
+``env.unwrapped.action_codec`` (``simgen.envs.grasp_env.GraspActionCodec``, normalised to
+[-1, 1]^7) when it has one, else ``WorldActionCodec``, the plain world layout ``[x, y, z, rx, ry,
+rz, width]`` (TCP in the world, m; rotation vector of grasp -> world, rad; opening, m).
 The world grasp is ``camera_to_world @ [R | t] @ grasp_in_object`` with ``R, t`` the rigid part
 of the slot's estimate (``p_cam = R @ p_obj + t``, ``p_obj = scale * p_nocs``) and
 ``grasp_in_object`` from ``selfsrpe.envs.grasp_sets`` (grasp frame: TCP origin, z approach,
@@ -87,6 +90,18 @@ def action_to_pose(action: np.ndarray) -> tuple[np.ndarray, float]:
     return make_transform(Rotation.from_rotvec(action[3:6]).as_matrix(), action[:3]), float(action[6])
 
 
+class WorldActionCodec:
+    """The plain world action layout ``[x, y, z, rx, ry, rz, width]`` (``pose_to_action``)."""
+
+    @staticmethod
+    def encode(grasp_to_world: np.ndarray, width: float) -> np.ndarray:
+        return pose_to_action(grasp_to_world, width)
+
+    @staticmethod
+    def decode(action: np.ndarray) -> tuple[np.ndarray, float]:
+        return action_to_pose(action)
+
+
 class GraspActionAdapter:
     """Turns (slot, grasp index) into an env action and checks grasps against the observed scene.
 
@@ -95,19 +110,32 @@ class GraspActionAdapter:
         gripper: the env's gripper geometry.
         grasp_config: how grasp sets are generated from the estimates.
         feasibility: the checks and the ranking weights (module docstring).
+        codec: world grasp <-> action (``encode``/``decode``); ``WorldActionCodec`` by default.
     """
 
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
-                 grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility()):
+                 grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
+                 codec=None):
         self.action_space = action_space
         self.gripper = gripper
         self.grasp_config = grasp_config
         self.feasibility = feasibility
+        self.codec = WorldActionCodec() if codec is None else codec
 
     @classmethod
     def from_env(cls, env, **kwargs) -> "GraspActionAdapter":
-        """An adapter with ``env``'s action space and ``env.unwrapped.gripper``."""
-        return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE), **kwargs)
+        """An adapter with ``env``'s action space, ``env.unwrapped.gripper`` and
+        ``env.unwrapped.action_codec`` (each where the env has it)."""
+        return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE),
+                   codec=getattr(env.unwrapped, "action_codec", None), **kwargs)
+
+    def encode(self, grasp_to_world: np.ndarray, width: float) -> np.ndarray:
+        """The env action of a world grasp, clipped into the action space (float32 rounding)."""
+        return self.clip(np.asarray(self.codec.encode(grasp_to_world, float(width)), dtype=np.float32))
+
+    def decode(self, action: np.ndarray) -> tuple[np.ndarray, float]:
+        """(grasp -> world (4, 4), opening width m) of an env action."""
+        return self.codec.decode(action)
 
     # -- grasps of an observation ----------------------------------------------------------------
 
@@ -131,7 +159,7 @@ class GraspActionAdapter:
         if not 0 <= grasp_index < len(grasps):
             raise IndexError(f"grasp index {grasp_index}: slot {slot} has {len(grasps)} grasps")
         pose = self.world_poses(obs, slot, grasps)[grasp_index]
-        return self.clip(pose_to_action(pose, float(grasps.widths[grasp_index])))
+        return self.encode(pose, float(grasps.widths[grasp_index]))
 
     def clip(self, action: np.ndarray) -> np.ndarray:
         """``action`` clipped into the action space (float32 rounding at its bounds)."""
@@ -142,7 +170,8 @@ class GraspActionAdapter:
         """(G,) ranking scores (module docstring)."""
         f = self.feasibility
         topdown = np.maximum(0.0, -world_poses[:, 2, 2])
-        return f.quality_weight * grasps.quality + f.estimate_weight * float(estimate_score) + f.topdown_weight * topdown
+        return (f.quality_weight * grasps.quality + f.estimate_weight * float(estimate_score)
+                + f.topdown_weight * topdown)
 
     # -- feasibility -----------------------------------------------------------------------------
 
@@ -160,7 +189,7 @@ class GraspActionAdapter:
         f = self.feasibility
         if grasp_to_world[2, 2] > f.max_approach_up:
             return "from_below"
-        action = pose_to_action(grasp_to_world, width)
+        action = self.codec.encode(grasp_to_world, width)
         tol = 1e-5
         if np.any(action < self.action_space.low - tol) or np.any(action > self.action_space.high + tol):
             return "outside_action_space"

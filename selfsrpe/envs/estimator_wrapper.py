@@ -158,6 +158,7 @@ class EstimatorWrapper(gymnasium.Wrapper):
         if hasattr(self.estimator, "update_info"):
             self.estimator.update_info(info)
         scene = scene_from_observation(obs, self.scene_index)
-        estimates = self.estimator.estimate(scene, self.env.unwrapped.priors)[0] if len(scene.views[0].instance_ids) else []
+        observed = len(scene.views[0].instance_ids) > 0
+        estimates = self.estimator.estimate(scene, self.env.unwrapped.priors)[0] if observed else []
         self.last_estimates = list(estimates)
         return {**obs, "estimate": estimates_to_slots(self.last_estimates, obs, self.max_instances, self.shape_points)}

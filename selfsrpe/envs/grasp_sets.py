@@ -208,8 +208,8 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     shift = (low + high) / 2  # centre the TCP on the contact
     tcp[:, 1] += shift
     q[..., 1] -= shift[:, None]
-    widths = np.minimum(gripper.max_opening,
-                        np.ceil((contact + 2 * config.width_clearance) / config.width_quantum - 1e-9) * config.width_quantum)
+    quanta = np.ceil((contact + 2 * config.width_clearance) / config.width_quantum - 1e-9)
+    widths = np.minimum(gripper.max_opening, quanta * config.width_quantum)
 
     collides = gripper_collides(q, widths, gripper, config.collision_margin) > 0
     between = _between_pads(q, widths / 2, gripper)

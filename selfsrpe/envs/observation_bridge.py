@@ -40,8 +40,8 @@ def view_from_observation(obs: dict) -> ViewObservation:
     mask = np.asarray(obs["instance_mask"], dtype=np.int32)
     category_index = np.asarray(obs["categories"], dtype=np.int64)[slots]
     if np.any((category_index < 0) | (category_index >= len(CATEGORIES))):
-        raise ValueError(f"observation 'categories' {category_index.tolist()}: accepted indices 0..{len(CATEGORIES) - 1} "
-                         "into simgen.CATEGORIES")
+        raise ValueError(f"observation 'categories' {category_index.tolist()}: accepted indices "
+                         f"0..{len(CATEGORIES) - 1} into simgen.CATEGORIES")
     return ViewObservation(
         depth=np.asarray(obs["depth"], dtype=np.float32),
         intrinsics=np.asarray(obs["intrinsics"], dtype=np.float32),

@@ -20,7 +20,7 @@ import dataclasses
 import numpy as np
 from gymnasium import spaces
 
-from selfsrpe.envs.action_adapter import GraspActionAdapter, GraspFeasibility, pose_to_action, scene_cloud
+from selfsrpe.envs.action_adapter import GraspActionAdapter, GraspFeasibility, WorldActionCodec, scene_cloud
 from selfsrpe.envs.grasp_sets import GraspSetConfig
 from selfsrpe.envs.observation_bridge import valid_slots
 from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
@@ -39,6 +39,8 @@ class GraspChoice:
         score: the ranking score (0 for the centroid and no-instance fallbacks).
         feasible: whether it passed every feasibility check.
         fallback: None, "ignore_cloud", "centroid_topdown" or "no_instance" (module docstring).
+        grasp_to_world: (4, 4) the chosen grasp pose in the world (before the action's clipping).
+        width: its opening, metres.
     """
 
     action: np.ndarray
@@ -48,6 +50,8 @@ class GraspChoice:
     score: float
     feasible: bool
     fallback: str | None = None
+    grasp_to_world: np.ndarray | None = None
+    width: float = 0.0
 
 
 def topdown_rotation(closing_axis_xy: np.ndarray) -> np.ndarray:
@@ -59,16 +63,9 @@ def topdown_rotation(closing_axis_xy: np.ndarray) -> np.ndarray:
     return np.stack([np.cross(y, z), y, z], axis=1)
 
 
-def centroid_topdown_action(obs: dict, slot: int | None = None, gripper: GripperGeometry = FRANKA_LIKE,
-                            below_top: float = 0.02, action_space: spaces.Box | None = None) -> np.ndarray:
-    """(7,) float32 pose-free action: a top-down grasp at the world centroid of one instance's cloud.
-
-    ``slot`` defaults to the valid slot with the most visible pixels. The fingers close across the
-    cloud's narrow horizontal direction (perpendicular to the principal axis of its world x-y
-    spread); the TCP sits ``below_top`` under the cloud's highest point, but keeps the fingertips
-    2 mm above the table; the opening is ``gripper.max_opening``. Clipped into ``action_space``
-    when given.
-    """
+def centroid_topdown_pose(obs: dict, slot: int | None = None, gripper: GripperGeometry = FRANKA_LIKE,
+                          below_top: float = 0.02) -> tuple[np.ndarray, float]:
+    """The (grasp -> world (4, 4), width m) of ``centroid_topdown_action``."""
     slots = valid_slots(obs)
     if len(slots) == 0:
         raise ValueError("centroid_topdown_action: the observation has no valid slot")
@@ -84,7 +81,23 @@ def centroid_topdown_action(obs: dict, slot: int | None = None, gripper: Gripper
     _, vectors = np.linalg.eigh(spread.T @ spread)  # ascending eigenvalues: column 0 the narrow axis
     rotation = topdown_rotation(vectors[:, 0])
     tcp_z = max(world[:, 2].max() - below_top, gripper.tip_beyond_tcp + 0.002)
-    action = pose_to_action(make_transform(rotation, [centroid[0], centroid[1], tcp_z]), gripper.max_opening)
+    return make_transform(rotation, [centroid[0], centroid[1], tcp_z]), gripper.max_opening
+
+
+def centroid_topdown_action(obs: dict, slot: int | None = None, gripper: GripperGeometry = FRANKA_LIKE,
+                            below_top: float = 0.02, action_space: spaces.Box | None = None,
+                            codec=None) -> np.ndarray:
+    """(7,) float32 pose-free action: a top-down grasp at the world centroid of one instance's cloud.
+
+    ``slot`` defaults to the valid slot with the most visible pixels. The fingers close across the
+    cloud's narrow horizontal direction (perpendicular to the principal axis of its world x-y
+    spread); the TCP sits ``below_top`` under the cloud's highest point, but keeps the fingertips
+    2 mm above the table; the opening is ``gripper.max_opening``. Clipped into ``action_space``
+    when given. ``codec`` (``encode(grasp_to_world, width)``; the env's ``action_codec``) makes
+    the action; ``WorldActionCodec`` (the plain world layout) by default.
+    """
+    pose, width = centroid_topdown_pose(obs, slot, gripper, below_top)
+    action = np.asarray((WorldActionCodec() if codec is None else codec).encode(pose, width), dtype=np.float32)
     if action_space is not None:
         action = np.clip(action, action_space.low, action_space.high).astype(np.float32)
     return action
@@ -95,22 +108,23 @@ class BestGraspPolicy:
 
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
-                 max_cloud_checks: int = 200):
-        self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility)
+                 max_cloud_checks: int = 200, codec=None):
+        self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility, codec)
         self.max_cloud_checks = int(max_cloud_checks)
 
     @classmethod
     def from_env(cls, env, **kwargs) -> "BestGraspPolicy":
         """A policy with ``env``'s action space and ``env.unwrapped.gripper``."""
-        return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE), **kwargs)
+        return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE),
+                   codec=getattr(env.unwrapped, "action_codec", None), **kwargs)
 
     def __call__(self, obs: dict) -> GraspChoice:
         adapter = self.adapter
         slots = valid_slots(obs)
         if len(slots) == 0:
             pose = make_transform(topdown_rotation(np.array([0.0, 1.0])), [0.0, 0.0, 0.1])
-            return GraspChoice(adapter.clip(pose_to_action(pose, adapter.gripper.max_opening)), -1, 0, -1, 0.0,
-                               False, "no_instance")
+            width = adapter.gripper.max_opening
+            return GraspChoice(adapter.encode(pose, width), -1, 0, -1, 0.0, False, "no_instance", pose, width)
         candidates = []  # (score, slot, grasp index, pose, width)
         for slot in slots:
             grasps = adapter.grasp_set(obs, int(slot))
@@ -124,13 +138,14 @@ class BestGraspPolicy:
         ids = np.asarray(obs["instance_ids"])
         if not candidates:
             slot = int(slots[np.argmax(np.asarray(obs["visible_pixels"])[slots])])
-            action = centroid_topdown_action(obs, slot, adapter.gripper, action_space=adapter.action_space)
-            return GraspChoice(action, slot, int(ids[slot]), -1, 0.0, False, "centroid_topdown")
+            pose, width = centroid_topdown_pose(obs, slot, adapter.gripper)
+            return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), -1, 0.0, False, "centroid_topdown",
+                               pose, width)
         candidates.sort(key=lambda c: (-c[0], c[1], c[2]))  # ties: lower slot, then lower index
         cloud = scene_cloud(obs, adapter.feasibility.max_scene_points)
         for score, slot, g, pose, width in candidates[:self.max_cloud_checks]:
             if adapter.collision_count(pose, width, cloud) <= adapter.feasibility.collision_tolerance:
-                return GraspChoice(adapter.clip(pose_to_action(pose, width)), slot, int(ids[slot]), g, score, True)
+                return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), g, score, True, None, pose, width)
         score, slot, g, pose, width = candidates[0]
-        return GraspChoice(adapter.clip(pose_to_action(pose, width)), slot, int(ids[slot]), g, score, False,
-                           "ignore_cloud")
+        return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), g, score, False, "ignore_cloud", pose,
+                           width)
