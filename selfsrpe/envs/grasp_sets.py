@@ -24,11 +24,13 @@ Generator (vectorised numpy, some tens of milliseconds per instance for 512 shap
    within the fingers' span, |y| < max_opening / 2). A candidate needs ``min_points`` of them
    and a contact width (their extent along y) in [``min_contact_width``, max_opening -
    ``max_contact_clearance``]. The TCP is then moved to the middle of the contact and the
-   opening set to the contact width plus ``width_clearance`` a side (rounded up to
-   ``width_quantum``, at most max_opening).
+   opening set to the contact width plus ``width_clearance`` a side (2 cm: the simulated
+   approach aborts on any touch, the target's included; rounded up to ``width_quantum``, at
+   most max_opening).
 5. Collision: no shape point inside the palm or finger boxes (``GripperGeometry.points_inside``)
-   grown by ``collision_margin`` (3 mm: shape samples are sparse, about one per cm^2 on a bowl)
-   at that opening.
+   grown by ``collision_margin`` (5 mm: shape samples are sparse, about one per cm^2 on a bowl,
+   and the simulator collides convex decompositions a little fatter than the shape) at that
+   opening.
 
 Quality in [0, 1], the mean of: support (points between the pads over the best candidate's),
 centrality (Gaussian in the TCP's distance to the shape's box centre, sigma = a quarter of the
@@ -59,10 +61,10 @@ class GraspSetConfig:
     min_points: int = 4
     min_contact_width: float = 0.005
     max_contact_clearance: float = 0.01
-    width_clearance: float = 0.01
+    width_clearance: float = 0.02
     width_quantum: float = 0.005
     shape_points: int = 512
-    collision_margin: float = 0.003
+    collision_margin: float = 0.005
 
 
 @dataclasses.dataclass
