@@ -6,6 +6,9 @@ by ``GraspActionAdapter.scores`` and returns the first one, best first, that pas
 feasibility check (at most ``max_cloud_checks`` cloud checks). Fallbacks, flagged in
 ``GraspChoice.fallback``:
 
+``avoid`` (world poses, e.g. this episode's failed grasps) skips near-duplicates of them, so a
+stateless policy need not repeat a failed attempt on an unchanged scene.
+
 - ``"ignore_cloud"``: no ranked grasp passed the cloud check: the best grasp that passes the
   checks without the cloud (from below, action space, table);
 - ``"centroid_topdown"``: no grasp of any estimate passes even those: ``centroid_topdown_action``
@@ -16,6 +19,7 @@ feasibility check (at most ``max_cloud_checks`` cloud checks). Fallbacks, flagge
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 from gymnasium import spaces
@@ -23,6 +27,7 @@ from gymnasium import spaces
 from selfsrpe.envs.action_adapter import GraspActionAdapter, GraspFeasibility, WorldActionCodec, scene_cloud
 from selfsrpe.envs.grasp_sets import GraspSetConfig
 from selfsrpe.envs.observation_bridge import valid_slots
+from selfsrpe.geometry.transforms import rotation_angle
 from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
 from simgen.transforms import apply, make_transform
 
@@ -108,9 +113,18 @@ class BestGraspPolicy:
 
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
-                 max_cloud_checks: int = 200, codec=None):
+                 max_cloud_checks: int = 200, codec=None, avoid_distance: float = 0.01,
+                 avoid_angle: float = np.deg2rad(15.0)):
         self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility, codec)
         self.max_cloud_checks = int(max_cloud_checks)
+        self.avoid_distance, self.avoid_angle = float(avoid_distance), float(avoid_angle)
+
+    def _avoided(self, pose: np.ndarray, avoid: Sequence[np.ndarray]) -> bool:
+        for other in avoid:
+            if np.linalg.norm(pose[:3, 3] - other[:3, 3]) <= self.avoid_distance and \
+                    rotation_angle(pose[:3, :3].T @ other[:3, :3]) <= self.avoid_angle:
+                return True
+        return False
 
     @classmethod
     def from_env(cls, env, **kwargs) -> "BestGraspPolicy":
@@ -118,7 +132,11 @@ class BestGraspPolicy:
         return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE),
                    codec=getattr(env.unwrapped, "action_codec", None), **kwargs)
 
-    def __call__(self, obs: dict) -> GraspChoice:
+    def __call__(self, obs: dict, avoid: Sequence[np.ndarray] = ()) -> GraspChoice:
+        """The choice for a wrapped observation ``obs``. ``avoid``: world grasp poses (4, 4) not to
+        try again (say, the ones that failed in this episode; the policy keeps no state): a
+        candidate within ``avoid_distance`` of one's TCP and ``avoid_angle`` of its rotation is
+        skipped, in the ``ignore_cloud`` fallback too (not in the centroid and no-instance ones)."""
         adapter = self.adapter
         slots = valid_slots(obs)
         if len(slots) == 0:
@@ -133,6 +151,8 @@ class BestGraspPolicy:
             poses = adapter.world_poses(obs, int(slot), grasps)
             scores = adapter.scores(poses, grasps, float(obs["estimate"]["score"][slot]))
             for g in range(len(grasps)):
+                if self._avoided(poses[g], avoid):
+                    continue
                 if adapter.cheap_reject(poses[g], float(grasps.widths[g])) is None:
                     candidates.append((float(scores[g]), int(slot), g, poses[g], float(grasps.widths[g])))
         ids = np.asarray(obs["instance_ids"])

@@ -6,6 +6,7 @@ import numpy as np
 from envs_fixtures import FakeGraspEnv
 
 from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper, action_to_pose, centroid_topdown_action
+from selfsrpe.geometry.transforms import rotation_angle
 from simgen.transforms import apply
 
 
@@ -58,3 +59,16 @@ def test_centroid_topdown_closes_across_the_narrow_direction():
     stretched["points"][0] = apply(np.linalg.inv(obs["camera_to_world"].astype(np.float64)), world)
     pose, _ = action_to_pose(centroid_topdown_action(stretched))
     assert abs(pose[1, 1]) > 0.99
+
+
+def test_avoided_grasps_are_not_chosen_again():
+    env = EstimatorWrapper(FakeGraspEnv(ground_truth=True), "oracle", shape_points=256)
+    obs, _ = env.reset(seed=0)
+    policy = BestGraspPolicy.from_env(env)
+    first = policy(obs)
+    second = policy(obs, avoid=[first.grasp_to_world])
+    assert second.feasible
+    assert (second.slot, second.grasp_index) != (first.slot, first.grasp_index)
+    moved = np.linalg.norm(second.grasp_to_world[:3, 3] - first.grasp_to_world[:3, 3])
+    turned = rotation_angle(second.grasp_to_world[:3, :3].T @ first.grasp_to_world[:3, :3])
+    assert moved > policy.avoid_distance or turned > policy.avoid_angle
