@@ -176,7 +176,7 @@ class PhysicsWorld:
                 if self._any_fell(bodies):
                     fell = True  # no need to wait for it to come to rest on nothing
                     break
-                if self._all_slow(bodies):
+                if self.all_at_rest(bodies):
                     calm_steps += check_every
                     if calm_steps >= cfg.settle_window:
                         break
@@ -185,7 +185,7 @@ class PhysicsWorld:
             poses = [self.mesh_pose(b, o.asset) for b, o in zip(bodies, objects)]
             penetration = self._max_penetration(bodies)
             rejection = None
-            if fell or any(self._off_table(o, p) for o, p in zip(objects, poses)):
+            if fell or any(self.off_table(o, p) for o, p in zip(objects, poses)):
                 rejection = REJECT_OFF_TABLE
             elif calm_steps < cfg.settle_window:
                 rejection = REJECT_NOT_SETTLED
@@ -196,7 +196,8 @@ class PhysicsWorld:
             for b in bodies:
                 c.removeBody(b)
 
-    def _all_slow(self, bodies: list[int]) -> bool:
+    def all_at_rest(self, bodies: list[int]) -> bool:
+        """True when every body is below the recipe's linear and angular speed thresholds."""
         for b in bodies:
             lin, ang = self.client.getBaseVelocity(b)
             if np.linalg.norm(lin) > self.config.linear_velocity_threshold:
@@ -219,7 +220,8 @@ class PhysicsWorld:
                 worst = max(worst, -distance)
         return worst
 
-    def _off_table(self, obj: SceneObject, pose: np.ndarray) -> bool:
+    def off_table(self, obj: SceneObject, pose: np.ndarray) -> bool:
+        """True when ``obj`` at mesh pose ``pose`` dips below the table top or its centre is beyond the edge."""
         obj_moved = SceneObject(obj.instance_id, obj.asset, pose)
         v = obj_moved.metric_vertices_world()
         cx, cy = v[:, :2].mean(axis=0)

@@ -24,6 +24,37 @@ from simgen.scene import Scene
 from simgen.transforms import OPENCV_TO_OPENGL, make_transform
 
 
+#: Offscreen renderers made by ``DepthRenderer`` and not yet deleted, in this process.
+_live_renderers = 0
+
+
+def delete_offscreen(renderer: pyrender.OffscreenRenderer) -> None:
+    """Delete an offscreen renderer without breaking the others alive in this process.
+
+    pyrender's EGL platform ends ``delete`` with ``eglTerminate`` on the display, which every
+    renderer of the process shares: the survivors' next ``eglMakeCurrent`` fails (EGL error
+    12296). Under EGL this destroys the renderer's own context and terminates the display only
+    when no other renderer of ours is alive (a process that forks workers afterwards, as
+    gymnasium's async vector env does, then hands them no half-initialised EGL state).
+    """
+    global _live_renderers
+    _live_renderers = max(0, _live_renderers - 1)
+    platform = getattr(renderer, "_platform", None)
+    if platform is None or not hasattr(platform, "_egl_context") or _live_renderers == 0:
+        renderer.delete()
+        return
+    from OpenGL.EGL import eglDestroyContext
+
+    platform.make_current()
+    renderer._renderer.delete()
+    if platform._egl_context is not None:
+        eglDestroyContext(platform._egl_display, platform._egl_context)
+        platform._egl_context = None
+    platform._egl_display = None  # so the platform's __del__ (delete_context) does not terminate it
+    renderer._renderer = None
+    renderer._platform = None
+
+
 @dataclasses.dataclass
 class RenderedView:
     """One rendered view.
@@ -48,7 +79,9 @@ class DepthRenderer:
     def __init__(self, intrinsics: Intrinsics, table: TableConfig, znear: float = 0.05, zfar: float = 5.0):
         self.intrinsics = intrinsics
         self.znear, self.zfar = znear, zfar
+        global _live_renderers
         self._renderer = pyrender.OffscreenRenderer(intrinsics.width, intrinsics.height)
+        _live_renderers += 1
         self._asset_meshes: dict[str, list[tuple[pyrender.Mesh, int]]] = {}
         table_box = trimesh.creation.box((table.size_x, table.size_y, table.thickness))
         table_box.apply_translation([0, 0, -table.thickness / 2])
@@ -57,7 +90,19 @@ class DepthRenderer:
         self._static = [pyrender.Mesh.from_trimesh(table_box), pyrender.Mesh.from_trimesh(floor)]
 
     def close(self) -> None:
-        self._renderer.delete()
+        """Free this renderer's GL resources (idempotent); other renderers of the process stay usable."""
+        if self._renderer is not None:
+            delete_offscreen(self._renderer)
+            self._renderer = None
+
+    @property
+    def offscreen(self) -> pyrender.OffscreenRenderer:
+        """The pyrender offscreen renderer, for other passes of the same image size in this process.
+
+        pyrender's EGL platform cannot delete one of two live renderers without breaking the
+        other (both share the default display), so a second pass shares this one.
+        """
+        return self._renderer
 
     def _meshes(self, asset: Asset) -> list[tuple[pyrender.Mesh, int]]:
         """Metric pyrender meshes of an asset, one per part label present."""

@@ -1,0 +1,214 @@
+"""One episode's live world: a settled scene kept in PyBullet, the hand, and grasp attempts.
+
+The scene is drawn and settled exactly as the dataset generator does it (``SceneGenerator.
+settle_scene``: placement, a fresh physics world, the acceptance checks), then rebuilt in a new
+``PhysicsWorld`` that stays alive for the episode, with the gripper added. A grasp attempt
+follows VGN's protocol:
+
+1. put the open hand at the pre-grasp pose, ``pregrasp_distance`` back along the grasp's z;
+   touching anything there fails the attempt (``collision_pregrasp``);
+2. approach along z to the grasp pose, simulated; touching anything on the way fails it
+   (``collision_approach``);
+3. close the fingers with their force limit; nothing between them fails it (``empty``);
+4. lift ``lift_height`` straight up and hold; the attempt succeeds if an object is still between
+   both fingers and clear of the table, else it ``slipped``.
+
+A grasped object is removed; objects knocked off the table (fallen below it or beyond its edge)
+are removed too and reported. Then the rest settle before the scene is observed again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from simgen.envs.gripper import Gripper, GripperDynamics
+from simgen.envs.gripper_geometry import GripperGeometry
+from simgen.physics import PhysicsWorld
+from simgen.recipe import PhysicsConfig, TableConfig
+from simgen.scene import Scene, SceneObject
+from simgen.transforms import make_transform
+
+OUTCOME_SUCCESS = "success"
+OUTCOME_COLLISION_PREGRASP = "collision_pregrasp"
+OUTCOME_COLLISION_APPROACH = "collision_approach"
+OUTCOME_EMPTY = "empty"
+OUTCOME_SLIPPED = "slipped"
+OUTCOMES = (OUTCOME_SUCCESS, OUTCOME_COLLISION_PREGRASP, OUTCOME_COLLISION_APPROACH, OUTCOME_EMPTY,
+            OUTCOME_SLIPPED)
+
+
+@dataclasses.dataclass(frozen=True)
+class AttemptConfig:
+    """The grasp attempt's motions and the success test (metres, m/s, simulation steps)."""
+
+    pregrasp_distance: float = 0.05
+    lift_height: float = 0.12
+    approach_speed: float = 0.1
+    lift_speed: float = 0.2
+    close_steps: int = 120
+    hold_steps: int = 60
+    #: An object counts as held when its lowest point is this far above the table after the lift.
+    min_lift_clearance: float = 0.03
+    #: Steps the scene may take to come to rest after an attempt (less if it is at rest sooner).
+    max_settle_steps: int = 480
+
+
+@dataclasses.dataclass
+class AttemptResult:
+    """What happened in one attempt.
+
+    Attributes:
+        outcome: one of ``OUTCOMES``.
+        grasped_instance: id of the object lifted (removed from the scene), 0 if none.
+        removed: ids removed after the attempt (the grasped one first, then knocked-off ones).
+        knocked_off: ids that left the table during the attempt or the settling after it.
+        opening_after_close: pad distance once the fingers closed, metres.
+        collided_with: on a collision outcome, the instance id the hand touched, 0 for the table.
+    """
+
+    outcome: str
+    grasped_instance: int = 0
+    removed: list[int] = dataclasses.field(default_factory=list)
+    knocked_off: list[int] = dataclasses.field(default_factory=list)
+    opening_after_close: float = float("nan")
+    collided_with: int | None = None
+
+
+#: Where the hand waits between attempts (grasp frame -> world): high above the table, pointing down.
+PARK_POSE = make_transform(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 1.5])
+
+
+class GraspWorld:
+    """A settled scene in a live PyBullet world, with a hand that attempts grasps.
+
+    ``objects`` are the scene's instances; their ``nocs_to_world`` are kept equal to the
+    simulated poses after every attempt, so ``scene`` can be rendered at any time.
+    """
+
+    def __init__(self, objects: list[SceneObject], table: TableConfig, physics: PhysicsConfig,
+                 geometry: GripperGeometry, dynamics: GripperDynamics, attempt: AttemptConfig,
+                 cache_dir=None, inertials: dict | None = None):
+        self.attempt_config = attempt
+        self.world = PhysicsWorld(table, physics, cache_dir, inertials)
+        self.objects = list(objects)
+        self.bodies = {o.instance_id: self.world.add_body(o.asset, o.nocs_to_world) for o in self.objects}
+        self.gripper = Gripper(self.world.client, geometry, dynamics, PARK_POSE)
+        self._closed = False
+        self.settle()  # contacts form again in the new world; nothing should move much
+        self.knock_off_check()
+
+    @property
+    def client(self):
+        return self.world.client
+
+    @property
+    def time_step(self) -> float:
+        return self.world.config.time_step
+
+    @property
+    def scene(self) -> Scene:
+        return Scene(0, self.objects)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.world.close()
+
+    # -- state ------------------------------------------------------------------------------
+    def _sync_poses(self) -> None:
+        for o in self.objects:
+            o.nocs_to_world = self.world.mesh_pose(self.bodies[o.instance_id], o.asset)
+
+    def settle(self) -> int:
+        """Step until every object is at rest or ``max_settle_steps``; returns the steps taken."""
+        bodies = list(self.bodies.values())
+        window, calm, step = self.world.config.settle_window, 0, 0
+        while step < self.attempt_config.max_settle_steps:
+            for _ in range(4):
+                self.client.stepSimulation()
+            step += 4
+            calm = calm + 4 if self.world.all_at_rest(bodies) else 0
+            if calm >= window:
+                break
+        self._sync_poses()
+        return step
+
+    def remove(self, instance_id: int) -> None:
+        self.client.removeBody(self.bodies.pop(instance_id))
+        self.objects = [o for o in self.objects if o.instance_id != instance_id]
+
+    def knock_off_check(self) -> list[int]:
+        """Remove and return the ids of objects that left the table (below its top or beyond its edge)."""
+        self._sync_poses()
+        gone = [o.instance_id for o in self.objects if self.world.off_table(o, o.nocs_to_world)]
+        for iid in gone:
+            self.remove(iid)
+        return gone
+
+    def _instance_of_body(self, body: int) -> int:
+        """The instance id of an object's body; 0 for the table or any other body."""
+        for iid, b in self.bodies.items():
+            if b == body:
+                return iid
+        return 0
+
+    def _lowest_z(self, instance_id: int) -> float:
+        aabb_min, _ = self.client.getAABB(self.bodies[instance_id])
+        return float(aabb_min[2])
+
+    # -- the attempt ------------------------------------------------------------------------
+    def attempt(self, grasp_to_world: np.ndarray, opening: float, frames=None) -> AttemptResult:
+        """Run one grasp attempt at ``grasp_to_world`` (4, 4) with the pads ``opening`` apart (m).
+
+        ``frames``, when given, is called with no argument at the pre-grasp, the grasp, after
+        closing and after the lift (to record pictures of the attempt).
+        """
+        cfg, g = self.attempt_config, self.gripper
+        dt = self.time_step
+        pregrasp = grasp_to_world @ make_transform(translation=[0.0, 0.0, -cfg.pregrasp_distance])
+        g.teleport(pregrasp, opening)
+        result = self._attempt(grasp_to_world, pregrasp, dt, frames)
+        g.park()
+        self.settle()
+        result.knocked_off = self.knock_off_check()
+        result.removed = ([result.grasped_instance] if result.grasped_instance else []) + result.knocked_off
+        return result
+
+    def _attempt(self, grasp_to_world, pregrasp, dt, frames) -> AttemptResult:
+        cfg, g = self.attempt_config, self.gripper
+        if frames:
+            self._sync_poses()
+            frames()
+        body = g.touching_now()
+        if body is not None:
+            return AttemptResult(OUTCOME_COLLISION_PREGRASP, collided_with=self._instance_of_body(body))
+        if not g.move_linear(grasp_to_world, cfg.approach_speed, dt, abort_on_contact=True):
+            return AttemptResult(OUTCOME_COLLISION_APPROACH, collided_with=self._instance_of_body(g.last_contact))
+        if frames:
+            self._sync_poses()
+            frames()
+        g.close(cfg.close_steps)
+        width = g.opening()
+        if frames:
+            self._sync_poses()
+            frames()
+        held = {self._instance_of_body(b) for b in g.bodies_between_fingers()} - {0}
+        if not held:
+            return AttemptResult(OUTCOME_EMPTY, opening_after_close=width)
+        lifted = g.pose()
+        lifted[:3, :3] = grasp_to_world[:3, :3]
+        lifted[:3, 3] = grasp_to_world[:3, 3] + [0.0, 0.0, cfg.lift_height]
+        g.move_linear(lifted, cfg.lift_speed, dt)
+        g.close(cfg.hold_steps)  # keep squeezing while the object hangs
+        self._sync_poses()
+        if frames:
+            frames()
+        still = {self._instance_of_body(b) for b in g.bodies_between_fingers()} & held
+        clear = [iid for iid in sorted(still) if self._lowest_z(iid) > cfg.min_lift_clearance]
+        if not clear:
+            return AttemptResult(OUTCOME_SLIPPED, opening_after_close=width)
+        grasped = clear[0]
+        self.remove(grasped)
+        return AttemptResult(OUTCOME_SUCCESS, grasped_instance=grasped, opening_after_close=width)
