@@ -12,8 +12,12 @@ y closing, x = y × z).
 
 Feasibility against what the camera saw (``GraspFeasibility``), in this order:
 
-1. ``from_below``: the approach z has a world z component above ``max_approach_up`` (0.3, about
-   17° above horizontal): the arm would have to come from under the object.
+1. ``from_below`` (too steep from the side or below): the approach z has a world z component
+   above ``max_approach_up`` (-0.7: the approach must point down, within about 45° of vertical).
+   In the simulated clutter-removal runs, tilted approaches (the object frame's cube diagonals,
+   55° from vertical on an upright object) slipped or hit the target far more often than
+   near-vertical ones: oracle grasp success on 4 packed + 4 pile rounds went from 65 % / 25 %
+   (limit 0.3) to the figures in the README with this limit.
 2. ``outside_action_space``: the action is outside the env's action Box.
 3. ``below_table``: a corner of a gripper box, at any checked pose, lies below
    ``table_clearance`` (2 mm) in world z.
@@ -51,7 +55,7 @@ class GraspFeasibility:
     collision_tolerance: int = 3
     max_scene_points: int = 20000
     table_clearance: float = 0.002
-    max_approach_up: float = 0.3
+    max_approach_up: float = -0.7
     quality_weight: float = 0.5
     estimate_weight: float = 0.25
     topdown_weight: float = 0.25

@@ -15,7 +15,10 @@ Generator (vectorised numpy, some tens of milliseconds per instance for 512 shap
 1. Approach directions z: the 6 axis directions and the 8 cube diagonals of the object frame;
    closing axes y at ``closing_angles`` angles in [0, pi) about each z.
 2. Lateral offsets of the TCP line along y, ``lateral_step`` apart across the shape, so
-   off-centre pinches (a bowl's wall, a mug's rim, a laptop's edge) exist beside centred ones.
+   off-centre pinches (a bowl's wall, a mug's rim, a laptop's edge) exist beside centred ones;
+   and up to ``max_x_offsets`` offsets along x (across the fingers, ``x_offset_step`` apart), so
+   a grasp can also sit beside the centre in that direction (a camera's body beside its lens;
+   cameras and laptops only).
 3. Depth: the fingertips go ``reach`` past the first shape point met along z inside the closing
    footprint (|x| <= finger_width / 2, |y| < max_opening / 2), capped at the last one (the
    object's far side); a candidate whose tips would go less than ``min_reach`` past the first
@@ -65,6 +68,13 @@ class GraspSetConfig:
     width_quantum: float = 0.005
     shape_points: int = 512
     collision_margin: float = 0.005
+    #: Offsets of the TCP along the grasp's x (across the fingers), so a grasp can also sit off the
+    #: shape's centre in that direction (a camera's body beside its lens, a laptop edge away from
+    #: its middle): ``x_offset_step`` apart, at most ``max_x_offsets`` of them, centred; for the
+    #: categories in ``x_offset_categories`` only (an off-axis pinch of a round body slides out).
+    x_offset_step: float = 0.03
+    max_x_offsets: int = 5
+    x_offset_categories: tuple[str, ...] = ("camera", "laptop")
 
 
 @dataclasses.dataclass
@@ -185,10 +195,16 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
 
     reach_half = np.max(np.linalg.norm(points - centre, axis=1))
     steps = int(np.floor(reach_half / config.lateral_step))
-    offsets = config.lateral_step * np.arange(-steps, steps + 1)  # (O,)
+    x_steps = min(int(np.floor(reach_half / config.x_offset_step)), max(0, config.max_x_offsets - 1) // 2)
+    if category not in config.x_offset_categories:
+        x_steps = 0
+    offsets_y, offsets_x = (a.reshape(-1) for a in np.meshgrid(config.lateral_step * np.arange(-steps, steps + 1),
+                                                              config.x_offset_step * np.arange(-x_steps, x_steps + 1),
+                                                              indexing="ij"))  # (O,) TCP offsets along y and x
     half_open = gripper.max_opening / 2
-    y_rel = local[:, None, :, 1] - offsets[None, :, None]  # (F, O, N)
-    footprint = (np.abs(local[:, None, :, 0]) <= gripper.finger_width / 2) & (np.abs(y_rel) < half_open)
+    y_rel = local[:, None, :, 1] - offsets_y[None, :, None].astype(np.float32)  # (F, O, N)
+    x_rel = local[:, None, :, 0] - offsets_x[None, :, None].astype(np.float32)
+    footprint = (np.abs(x_rel) <= gripper.finger_width / 2) & (np.abs(y_rel) < half_open)
     first, last = (np.where(footprint, local[:, None, :, 2], s * np.inf) for s in (1, -1))
     first, last = first.min(axis=2), last.max(axis=2)  # (F, O)
     tips = np.minimum(first[..., None] + np.asarray(config.reach)[None, None], last[..., None])  # (F, O, D)
@@ -196,7 +212,7 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     f_idx, o_idx, d_idx = np.nonzero(np.isfinite(tips) & (tips >= first[..., None] + config.min_reach))
     if len(f_idx) == 0:
         return GraspSet.empty()
-    tcp = np.stack([np.zeros(len(f_idx)), offsets[o_idx], tips[f_idx, o_idx, d_idx] - gripper.tip_beyond_tcp], axis=1)
+    tcp = np.stack([offsets_x[o_idx], offsets_y[o_idx], tips[f_idx, o_idx, d_idx] - gripper.tip_beyond_tcp], axis=1)
     q = local[f_idx] - tcp[:, None, :].astype(np.float32)  # (C, N, 3) points in each candidate's grasp frame
 
     between = _between_pads(q, np.full(len(q), half_open), gripper)

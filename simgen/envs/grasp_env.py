@@ -317,6 +317,7 @@ class GraspEnv(gymnasium.Env):
         scene = self._world.scene
         view = self._generator.renderer.render(scene, self.camera_to_world)
         depth = apply_depth_model(view.depth, r.sensor, sensor_rng)
+        depth[depth > r.camera.zfar] = 0.0  # beyond the sensor's range (noise can push the floor there): no return
         mask = apply_mask_noise(view.instance_ids, view.depth, r.sensor.mask_noise_max_pixels, sensor_rng)
         categories = {o.instance_id: o.category for o in scene.objects}
         K = self.intrinsics.matrix

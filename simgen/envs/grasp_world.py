@@ -11,7 +11,7 @@ follows VGN's protocol:
    (``collision_approach``);
 3. close the fingers with their force limit; nothing between them fails it (``empty``);
 4. lift ``lift_height`` straight up and hold; the attempt succeeds if an object is still between
-   both fingers and clear of the table, else it ``slipped``.
+   both fingers, off the table, and rose with the hand (``min_lift_fraction``), else it ``slipped``.
 
 A grasped object is removed; objects knocked off the table (fallen below it or beyond its edge)
 are removed too and reported. Then the rest settle before the scene is observed again.
@@ -49,8 +49,10 @@ class AttemptConfig:
     lift_speed: float = 0.2
     close_steps: int = 120
     hold_steps: int = 60
-    #: An object counts as held when its lowest point is this far above the table after the lift.
-    min_lift_clearance: float = 0.03
+    #: An object counts as held when, after the lift, it is still between both fingers, off the
+    #: table, and its centre of mass rose by this fraction of ``lift_height`` (a long object held
+    #: near one end may swing down; it is held all the same).
+    min_lift_fraction: float = 0.5
     #: Steps the scene may take to come to rest after an attempt (less if it is at rest sooner).
     max_settle_steps: int = 480
 
@@ -154,9 +156,12 @@ class GraspWorld:
                 return iid
         return 0
 
-    def _lowest_z(self, instance_id: int) -> float:
-        aabb_min, _ = self.client.getAABB(self.bodies[instance_id])
-        return float(aabb_min[2])
+    def _centre_z(self, instance_id: int) -> float:
+        """World z of the body's centre of mass, metres."""
+        return float(self.client.getBasePositionAndOrientation(self.bodies[instance_id])[0][2])
+
+    def _touches_table(self, instance_id: int) -> bool:
+        return bool(self.client.getContactPoints(bodyA=self.bodies[instance_id], bodyB=self.world.table_body))
 
     # -- the attempt ------------------------------------------------------------------------
     def attempt(self, grasp_to_world: np.ndarray, opening: float, frames=None) -> AttemptResult:
@@ -197,6 +202,7 @@ class GraspWorld:
         held = {self._instance_of_body(b) for b in g.bodies_between_fingers()} - {0}
         if not held:
             return AttemptResult(OUTCOME_EMPTY, opening_after_close=width)
+        start_z = {iid: self._centre_z(iid) for iid in held}
         lifted = g.pose()
         lifted[:3, :3] = grasp_to_world[:3, :3]
         lifted[:3, 3] = grasp_to_world[:3, 3] + [0.0, 0.0, cfg.lift_height]
@@ -206,7 +212,8 @@ class GraspWorld:
         if frames:
             frames()
         still = {self._instance_of_body(b) for b in g.bodies_between_fingers()} & held
-        clear = [iid for iid in sorted(still) if self._lowest_z(iid) > cfg.min_lift_clearance]
+        clear = [iid for iid in sorted(still) if not self._touches_table(iid)
+                 and self._centre_z(iid) - start_z[iid] > cfg.min_lift_fraction * cfg.lift_height]
         if not clear:
             return AttemptResult(OUTCOME_SLIPPED, opening_after_close=width)
         grasped = clear[0]

@@ -36,6 +36,10 @@ class GripperDynamics:
     #: Finger closing speed limit, metres per second (each finger).
     finger_speed: float = 0.1
     finger_friction: float = 1.0
+    #: Torsional friction of the pads (PyBullet multiplies it with the object's, 0.002 by default:
+    #: 10 gives 0.02 m, the torque a ~2 cm rubber pad patch resists per newton of grip; a point
+    #: contact resists none, and pinched objects would swing out of the grasp about the closing axis).
+    finger_spinning_friction: float = 10.0
     #: Force limit of the constraint that moves the hand, newtons.
     hand_force: float = 300.0
 
@@ -105,7 +109,7 @@ class Gripper:
             os.unlink(path)
         for link in (-1, self.LEFT, self.RIGHT):
             client.changeDynamics(self.body, link, lateralFriction=dynamics.finger_friction,
-                                  spinningFriction=0.002, rollingFriction=0.0)
+                                  spinningFriction=dynamics.finger_spinning_friction, rollingFriction=0.0)
         # The fingers may touch each other when fully closed; the palm never touches a finger.
         client.setCollisionFilterPair(self.body, self.body, self.LEFT, self.RIGHT, 0)
         self.constraint = client.createConstraint(self.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0],

@@ -1,0 +1,34 @@
+"""scripts/grasp_benchmark.py end to end on one small round: the files, the rates and their counts."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_benchmark_writes_consistent_results(tmp_path):
+    out = tmp_path / "bench"
+    cmd = [sys.executable, str(REPO / "scripts" / "grasp_benchmark.py"), "--estimator", "oracle", "floor",
+           "--recipe", "tabletop", "--rounds", "1", "--seed", "3", "--out", str(out)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["results"]["tabletop"]) == {"oracle", "floor"}
+    for name, s in results["results"]["tabletop"].items():
+        attempts = s["episodes"][0]["attempts"]
+        assert s["attempts"] == len(attempts)
+        assert s["successes"] == sum(a["outcome"] == "success" for a in attempts)
+        if s["attempts"]:
+            assert s["grasp_success_rate"] == s["successes"] / s["attempts"]
+        assert s["declutter_rate"] == s["objects_removed"] / s["objects_placed"]
+        assert s["objects_removed"] == s["successes"]
+        assert sum(c["placed"] for c in s["per_category"].values()) == s["objects_placed"]
+        assert (out / f"episode_tabletop_{name}.gif").stat().st_size > 1000
+    # the oracle's pose errors are those of the truth itself
+    for a in results["results"]["tabletop"]["oracle"]["episodes"][0]["attempts"]:
+        assert a["rotation_error_deg"] < 1e-3 and a["translation_error_cm"] < 1e-4
+    assert "| tabletop | oracle |" in (out / "results.md").read_text()
