@@ -124,7 +124,10 @@ def run_round(env_id: str, estimator, name: str, seed: int, record: bool, attemp
                 failed_poses.append(grasp_pose)
         attempts.append({
             "instance_id": instance_id, "category": categories.get(instance_id, ""), "outcome": new_info["outcome"],
-            "fallback": fallback, "knocked_off": new_info["knocked_off"], "policy_s": policy_s, "env_step_s": env_step,
+            "fallback": fallback, "knocked_off": new_info["knocked_off"],
+            "collided_with": ("target" if new_info["collided_with"] == instance_id else
+                              "table" if new_info["collided_with"] == 0 else
+                              None if new_info["collided_with"] is None else "other object"), "policy_s": policy_s, "env_step_s": env_step,
             **errors,
         })
         if record:
@@ -166,6 +169,7 @@ def summarise(rounds: list[dict]) -> dict:
         "declutter_rate": sum(removed.values()) / sum(placed.values()),
         "knocked_off": sum(len(a["knocked_off"]) for a in attempts),
         "outcomes": dict(collections.Counter(a["outcome"] for a in attempts)),
+        "collisions_with": dict(collections.Counter(a["collided_with"] for a in attempts if a["collided_with"])),
         "fallbacks": dict(collections.Counter(str(a["fallback"]) for a in attempts)),
         "truncations": dict(collections.Counter(str(r["truncation"]) for r in rounds)),
         "per_category": per_category,
