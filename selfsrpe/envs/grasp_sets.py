@@ -46,11 +46,12 @@ import dataclasses
 
 import numpy as np
 
+from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
 from simgen.transforms import make_transform
 
 #: Categories that stand upright in the NOCS frame (y up), so top-down is approach along -y.
-UPRIGHT_CATEGORIES = frozenset({"bottle", "bowl", "can", "mug"})
+UPRIGHT_CATEGORIES = Y_SYMMETRIC_CATEGORIES | {"mug"}
 
 
 @dataclasses.dataclass(frozen=True)

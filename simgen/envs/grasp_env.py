@@ -185,7 +185,8 @@ class GraspEnv(gymnasium.Env):
                                              config.gripper.max_opening)
         self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
         self.attempt_frames: list[np.ndarray] = []
-        self.timings: dict[str, list[float]] = collections.defaultdict(list)
+        #: Wall-clock seconds of the latest resets and steps (the last 1000 of each: bounded in long runs).
+        self.timings: dict[str, collections.deque] = collections.defaultdict(lambda: collections.deque(maxlen=1000))
 
     def _check_config(self) -> None:
         c, r = self.config, self.recipe
