@@ -24,6 +24,15 @@ from simgen.scene import Scene
 from simgen.transforms import OPENCV_TO_OPENGL, make_transform
 
 
+def table_and_floor(table: TableConfig) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
+    """World-frame meshes of the table (top at z = 0) and of the floor below it (rendered only)."""
+    table_box = trimesh.creation.box((table.size_x, table.size_y, table.thickness))
+    table_box.apply_translation([0, 0, -table.thickness / 2])
+    floor = trimesh.creation.box((20.0, 20.0, 0.02))
+    floor.apply_translation([0, 0, -table.floor_depth - 0.01])
+    return table_box, floor
+
+
 #: Offscreen renderers made by ``DepthRenderer`` and not yet deleted, in this process.
 _live_renderers = 0
 
@@ -83,11 +92,7 @@ class DepthRenderer:
         self._renderer = pyrender.OffscreenRenderer(intrinsics.width, intrinsics.height)
         _live_renderers += 1
         self._asset_meshes: dict[str, list[tuple[pyrender.Mesh, int]]] = {}
-        table_box = trimesh.creation.box((table.size_x, table.size_y, table.thickness))
-        table_box.apply_translation([0, 0, -table.thickness / 2])
-        floor = trimesh.creation.box((20.0, 20.0, 0.02))
-        floor.apply_translation([0, 0, -table.floor_depth - 0.01])
-        self._static = [pyrender.Mesh.from_trimesh(table_box), pyrender.Mesh.from_trimesh(floor)]
+        self._static = [pyrender.Mesh.from_trimesh(m) for m in table_and_floor(table)]
 
     def close(self) -> None:
         """Free this renderer's GL resources (idempotent); other renderers of the process stay usable."""

@@ -17,6 +17,7 @@ import trimesh
 
 from simgen.camera import Intrinsics
 from simgen.recipe import TableConfig
+from simgen.render import table_and_floor
 from simgen.scene import Scene
 from simgen.transforms import OPENCV_TO_OPENGL, make_transform
 
@@ -54,10 +55,7 @@ class ColorRenderer:
         self.znear, self.zfar = znear, zfar
         self._renderer = offscreen
         self._asset_meshes: dict[str, pyrender.Mesh] = {}
-        table_box = trimesh.creation.box((table.size_x, table.size_y, table.thickness))
-        table_box.apply_translation([0, 0, -table.thickness / 2])
-        floor = trimesh.creation.box((20.0, 20.0, 0.02))
-        floor.apply_translation([0, 0, -table.floor_depth - 0.01])
+        table_box, floor = table_and_floor(table)
         self._static = [pyrender.Mesh.from_trimesh(table_box, material=_material(TABLE_COLOUR)),
                         pyrender.Mesh.from_trimesh(floor, material=_material(FLOOR_COLOUR))]
         self._unit_box = trimesh.creation.box((2.0, 2.0, 2.0))  # half extents 1, scaled per box
