@@ -47,6 +47,7 @@ from pathlib import Path
 
 import gymnasium
 import numpy as np
+import trimesh
 from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
@@ -371,8 +372,6 @@ class GraspEnv(gymnasium.Env):
     def _dense(self, asset) -> np.ndarray:
         points = self._dense_points.get(asset.asset_id)
         if points is None:
-            import trimesh
-
             rng = np.random.default_rng(np.random.SeedSequence([self.config.asset_seed, name_key(asset.asset_id)]))
             dense, _ = trimesh.sample.sample_surface(asset.mesh, self.config.dense_points, seed=int(rng.integers(2**31)))
             points = self._dense_points[asset.asset_id] = np.asarray(dense, np.float32)
