@@ -1,4 +1,4 @@
-"""Command line: ``simgen generate | preview | info | verify | recipe show``."""
+"""Command line: ``simgen generate | preview | info | verify | export | recipe show``."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def _generate(args) -> int:
         )
     summary = generate_dataset(
         recipe, args.out, args.num_scenes, args.seed, workers=args.workers, resume=args.resume, cache_dir=args.cache_dir,
-        command=["simgen", *args.argv],
+        command=["simgen", *args.argv], backend=args.backend, address=args.address,
     )
     print(summary.text())
     if args.previews:
@@ -64,6 +64,24 @@ def _verify(args) -> int:
     return 0 if report.ok else 1
 
 
+def _export(args) -> int:
+    if args.format == "nocs":
+        from simgen.dataset.export_nocs import export_nocs
+
+        if args.depth_scale is not None:
+            raise ValueError("--depth-scale applies to --format bop (NOCS depth is always uint16 mm)")
+        summary = export_nocs(args.dir, args.out, split=args.split or "test", no_color=args.no_color,
+                              progress=sys.stderr.isatty())
+    else:
+        from simgen.dataset.export_bop import DEFAULT_DEPTH_SCALE, export_bop
+
+        summary = export_bop(args.dir, args.out, split=args.split or "test", no_color=args.no_color,
+                             depth_scale=DEFAULT_DEPTH_SCALE if args.depth_scale is None else args.depth_scale,
+                             progress=sys.stderr.isatty())
+    print(summary.text())
+    return 0
+
+
 def _recipe_show(args) -> int:
     import yaml
 
@@ -85,7 +103,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--num-scenes", type=int, required=True)
     g.add_argument("--out", required=True, help="output folder (new or empty, or an interrupted run with --resume)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--workers", type=int, default=1, help="worker processes")
+    g.add_argument("--workers", type=int, default=1, help="worker processes (with --backend ray: Ray workers, one CPU each)")
+    g.add_argument("--backend", choices=["process", "ray"], default="process",
+                   help="process: worker processes on this machine; ray: Ray tasks, on a local Ray instance or the cluster at --address")
+    g.add_argument("--address", help="with --backend ray: the cluster's address (HOST:PORT that `ray start --head` prints, or auto); "
+                                     "default: start a local Ray instance with --workers CPUs")
     g.add_argument("--resume", action="store_true", help="complete an interrupted run in --out (kept scenes are checked; bad ones are written again)")
     g.add_argument("--depth-model", choices=["clean", "kinect"], help="override the recipe's sensor.depth_model")
     g.add_argument("--cache-dir", help="collision-shape cache (default $SIMGEN_CACHE or ~/.cache/simgen)")
@@ -107,6 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("verify", help="check a dataset's files against its manifest; exit 1 naming each bad file")
     v.add_argument("dir")
     v.set_defaults(func=_verify)
+
+    e = sub.add_parser("export", help="write a dataset in the NOCS (REAL275) or BOP-scenewise layout (docs/formats.md)")
+    e.add_argument("--format", required=True, choices=["nocs", "bop"])
+    e.add_argument("dir", help="a dataset made by simgen generate")
+    e.add_argument("out", help="new or empty output folder")
+    e.add_argument("--split", help="nocs: test (default) or train (real/<split>); bop: test (default), val or train")
+    e.add_argument("--no-color", action="store_true",
+                   help="export depth, masks and ground truth only (needed when the dataset has no colour)")
+    e.add_argument("--depth-scale", type=float, help="bop: mm per stored depth unit (default 0.1)")
+    e.set_defaults(func=_export)
 
     r = sub.add_parser("recipe", help="work with scene recipes")
     rsub = r.add_subparsers(dest="recipe_command", required=True)
