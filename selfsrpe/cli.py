@@ -6,14 +6,18 @@ import argparse
 import sys
 from pathlib import Path
 
+from simgen.dataset.formats import FORMATS
+
 
 def _evaluate(args) -> int:
     from selfsrpe.estimators.registry import make_estimator
     from selfsrpe.evaluation.runner import evaluate_estimator
 
-    estimator = make_estimator(args.estimator, data_dir=args.data, seed=args.seed, config=args.estimator_config)
+    estimator = make_estimator(args.estimator, data_dir=args.data, seed=args.seed, config=args.estimator_config,
+                               data_format=args.format)
     result = evaluate_estimator(estimator, args.data, args.out, max_scenes=args.max_scenes,
-                                overlay_scenes=args.overlays, protocol=args.protocol)
+                                overlay_scenes=args.overlays, protocol=args.protocol, data_format=args.format,
+                                import_seed=args.seed)
     print((result.report_dir / "metrics.md").read_text())
     print(f"report: {result.report_dir}/ (metrics.json, metrics.md, map_curves.png, scene overlays)")
     return 0
@@ -47,11 +51,11 @@ def _model(args) -> int:
         print(f"| {name} | {total:,} | {trainable:,} |")
     print(f"| **total** | {sum(r[1] for r in rows):,} | {sum(r[2] for r in rows):,} |")
     if args.data:
-        from simgen.dataset.observation_reader import ObservationReader
+        from simgen.dataset.formats import open_observations
         from selfsrpe.data.batching import view_batch
         from selfsrpe.randomness import item_generators
 
-        reader = ObservationReader(args.data)
+        reader = open_observations(args.data)
         index = reader.indices[0] if args.scene is None else args.scene
         view = reader.scene(index).views[0]
         cfg = model.config
@@ -83,18 +87,25 @@ def _train(args) -> int:
         # The one training module that reads ground truth: the supervised reference (named as such).
         from selfsrpe.training.supervised import GroundTruthLabels
 
-        labels = GroundTruthLabels(args.data)
+        labels = GroundTruthLabels(args.data, data_format=args.format, import_seed=args.seed)
     run = train(args.data, args.out, config, resume=args.resume, seed=args.seed, labels=labels,
-                stop_after=args.stop_after)
+                stop_after=args.stop_after, data_format=args.format, import_seed=args.seed)
     print(f"run: {run}/ (model.pt, checkpoint.pt, log.jsonl, loss_curves.png, config.yaml)")
     return 0
+
+
+FORMAT_HELP = ("layout of --data: native (manifest.json + observations/), nocs (scene_*/NNNN_depth.png + _meta.txt; "
+               "gts/ pickles for evaluation) or bop (NNNNNN/scene_camera.json; scene_gt.json + models/ for "
+               "evaluation); detected from the folder when omitted. An import without simgen_export.json draws "
+               "its points with --seed (default 0); see docs/formats.md")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="selfsrpe", description="Self-SRPE: estimators and NOCS-protocol evaluation.")
     sub = parser.add_subparsers(dest="command", required=True)
     e = sub.add_parser("evaluate", help="score an estimator on a simgen dataset")
-    e.add_argument("--data", required=True, help="simgen dataset folder")
+    e.add_argument("--data", required=True, help="dataset folder: simgen's own, or NOCS (REAL275/CAMERA25) or BOP layout")
+    e.add_argument("--format", choices=FORMATS, help=FORMAT_HELP)
     e.add_argument("--estimator", required=True, help="oracle | centroid | icp | a Self-SRPE checkpoint (.pt) or run folder holding model.pt")
     e.add_argument("--out", required=True, help="report folder")
     e.add_argument("--max-scenes", type=int, help="only the first N scenes")
@@ -108,7 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "published tables); the report shows both protocols' mean rows, labelled")
     e.set_defaults(func=_evaluate)
     t = sub.add_parser("train", help="train Self-SRPE on unlabeled simgen datasets (pretrain, then refine)")
-    t.add_argument("--data", required=True, nargs="+", help="simgen dataset folder(s); only observations and priors are read")
+    t.add_argument("--data", required=True, nargs="+",
+                   help="dataset folder(s), simgen's own, NOCS or BOP layout; only observations and priors are read")
+    t.add_argument("--format", choices=FORMATS, help=FORMAT_HELP)
     t.add_argument("--out", required=True, help="run folder (new, or an interrupted run with --resume)")
     t.add_argument("--config", help="training configuration YAML (default: the built-in defaults; see configs/)")
     t.add_argument("--resume", action="store_true", help="continue the interrupted run in --out from its last checkpoint")

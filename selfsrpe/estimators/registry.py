@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from simgen.dataset.ground_truth_reader import GroundTruthReader
-
 BASELINES = ("oracle", "centroid", "icp")
 
 
@@ -14,14 +12,15 @@ CONFIGURABLE = ("icp",)
 
 
 def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | None = None,
-                   config: str | Path | None = None):
+                   config: str | Path | None = None, data_format: str | None = None):
     """``oracle`` (needs the dataset's ground truth), ``centroid``, ``icp``, or a Self-SRPE checkpoint
     (a ``.pt`` file from ``selfsrpe.model.checkpoint`` or a run folder holding ``model.pt``).
 
     ``config``: a YAML file of settings, for ``icp`` an ``IcpConfig``, for a checkpoint a
     ``NetworkEstimatorConfig`` (sampler, upright_weight, seed) (any subset of the fields; unknown
     keys are errors naming the file and the key). ``seed``, when given, overrides the
-    configuration's seed (default 0).
+    configuration's seed (default 0). ``data_format`` (oracle only): the dataset's layout, native,
+    nocs or bop (``simgen.dataset.formats``; detected when None).
     """
     path = Path(name)
     if config is not None and name not in CONFIGURABLE and not path.exists():
@@ -31,8 +30,9 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
         if data_dir is None:
             raise ValueError("the oracle estimator needs the dataset folder (it reads ground truth)")
         from selfsrpe.estimators.oracle import OracleEstimator
+        from simgen.dataset.formats_truth import open_ground_truth
 
-        return OracleEstimator(GroundTruthReader(data_dir))
+        return OracleEstimator(open_ground_truth(data_dir, data_format, seed=seed))
     if name == "centroid":
         from selfsrpe.estimators.centroid import CentroidEstimator
 

@@ -7,7 +7,8 @@ the headline of both, so that a table can never be read as the other protocol's.
 
 ``metrics.json`` also records what the figures came from (``selfsrpe.evaluation.provenance``):
 ``estimator_record`` (name, class, seed, configuration), ``software`` (versions and source
-digests), ``dataset_manifest_sha256`` and the evaluated ``scene_indices``.
+digests), ``dataset_format``, ``dataset_manifest_sha256`` (for an imported NOCS / BOP dataset,
+which has no manifest: ``simgen.dataset.formats.dataset_digest``) and the evaluated ``scene_indices``.
 
 Only observed instances (those present in the observations, i.e. detected) are scored: the
 estimators receive the detections, as in the NOCS protocol where a detector's masks are given.
@@ -26,11 +27,11 @@ from tqdm import tqdm
 
 from selfsrpe.evaluation import average_precision as ap
 from selfsrpe.evaluation.figures import draw_scene_overlay, plot_ap_curves
-from selfsrpe.evaluation.provenance import estimator_record, manifest_sha256, software_versions
+from selfsrpe.evaluation.provenance import estimator_record, software_versions
 from selfsrpe.evaluation.errors import chamfer_distance, relative_scale_error, rotation_error_deg, translation_error_cm
 from selfsrpe.evaluation.report import headline_markdown
-from simgen.dataset.ground_truth_reader import GroundTruthReader
-from simgen.dataset.observation_reader import ObservationReader
+from simgen.dataset.formats import dataset_digest, open_observations, resolve_format
+from simgen.dataset.formats_truth import open_ground_truth
 
 HEADLINE_KEYS = ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
 #: How reports name each protocol (metrics.json ``protocols[name]["description"]``, metrics.md).
@@ -50,19 +51,23 @@ class EvaluationResult:
 
 
 def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max_scenes: int | None = None,
-                       overlay_scenes: int = 3, progress: bool = True, protocol: str = "corrected") -> EvaluationResult:
+                       overlay_scenes: int = 3, progress: bool = True, protocol: str = "corrected",
+                       data_format: str | None = None, import_seed: int | None = None) -> EvaluationResult:
     """Score ``estimator`` on the dataset in ``data_dir``; write the report into ``out_dir``.
 
     ``protocol`` (:data:`selfsrpe.evaluation.average_precision.PROTOCOLS`) selects the protocol of
     ``mean``, ``per_category`` and the curves; both protocols' headlines are computed and reported.
+    ``data_format``: ``native``, ``nocs`` or ``bop`` (``simgen.dataset.formats``; detected when
+    None); ``import_seed``: the point draw's seed of an import without sidecar (default 0).
     """
     if protocol not in ap.PROTOCOLS:
         raise ValueError(f"protocol must be one of {', '.join(ap.PROTOCOLS)}, got {protocol!r}")
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    observations = ObservationReader(data_dir)
-    dataset_hash = manifest_sha256(data_dir)
-    truth = GroundTruthReader(data_dir)
+    data_format = resolve_format(data_dir, data_format)
+    observations = open_observations(data_dir, data_format, seed=import_seed)
+    dataset_hash = dataset_digest(data_dir, observations)
+    truth = open_ground_truth(data_dir, data_format, observations=observations, seed=import_seed)
     priors = observations.priors()
     indices = observations.indices[:max_scenes] if max_scenes else observations.indices
 
@@ -111,6 +116,7 @@ def evaluate_estimator(estimator, data_dir: str | Path, out_dir: str | Path, max
         "seed": estimator_record(estimator)["seed"],
         "software": software_versions(),
         "dataset": str(data_dir),
+        "dataset_format": data_format,
         "dataset_manifest_sha256": dataset_hash,
         "scenes": len(indices),
         "scene_indices": [int(i) for i in indices],

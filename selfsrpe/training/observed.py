@@ -1,8 +1,10 @@
 """The unlabeled training pool: every observed instance of one or more simgen datasets.
 
-Reads what the self-supervision boundary allows and nothing else (``ObservationReader``: partial
-clouds, normals, categories, camera extrinsics, and the category priors); it never opens
-``ground_truth/``, so a dataset with that folder deleted trains the same.
+Reads what the self-supervision boundary allows and nothing else (``ObservationReader``, or the
+NOCS / BOP importers through ``simgen.dataset.formats.open_observations``: partial clouds,
+normals, categories, camera extrinsics, and the category priors); it never opens
+``ground_truth/`` (nor an import's pickles, ``scene_gt.json`` poses or models), so a dataset with
+its ground truth deleted trains the same.
 
 Each instance is addressed by ``InstanceKey`` (dataset, scene, view, instance id); the pool holds
 its cloud in memory (a few hundred scenes are a few tens of MB) with the view's up axis.
@@ -18,7 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from simgen.dataset.observation_reader import ObservationReader
+from simgen.dataset.formats import open_observations
 from selfsrpe.model.pose_score import up_in_camera
 
 
@@ -45,7 +47,10 @@ class ObservedInstance:
 class ObservedPool:
     """All observed instances of the datasets, and the priors they share (same categories, same priors)."""
 
-    def __init__(self, roots: Sequence[str | Path], min_points: int = 32, progress: bool = True):
+    def __init__(self, roots: Sequence[str | Path], min_points: int = 32, progress: bool = True,
+                 data_format: str | None = None, import_seed: int | None = None):
+        """``data_format``: native, nocs or bop for every root (each detected when None);
+        ``import_seed``: the point draw's seed of imports without sidecar (default 0)."""
         if not roots:
             raise ValueError("no training data: give at least one dataset folder")
         self.roots = [Path(r) for r in roots]
@@ -53,9 +58,9 @@ class ObservedPool:
         self.priors: dict[str, np.ndarray] = {}
         scenes = []
         for d, root in enumerate(self.roots):
-            reader = ObservationReader(root)
+            reader = open_observations(root, data_format, seed=import_seed)
             if len(reader) == 0:
-                raise ValueError(f"{root}: no observation files (is it a simgen dataset?)")
+                raise ValueError(f"{root}: no observation files (is it a simgen, NOCS or BOP dataset?)")
             for category, prior in reader.priors().items():
                 if category in self.priors and not np.array_equal(self.priors[category], prior):
                     raise ValueError(f"{root}: prior of {category!r} differs from the one of {self.roots[0]}; "

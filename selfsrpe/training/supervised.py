@@ -15,6 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
+from simgen.dataset.formats_truth import open_ground_truth
 from simgen.dataset.ground_truth_reader import GroundTruthReader
 from selfsrpe.data.batching import resample_points
 from selfsrpe.training.observed import InstanceKey
@@ -23,8 +24,9 @@ from selfsrpe.training.observed import InstanceKey
 class GroundTruthLabels:
     """Labels of the observed instances of the training datasets, in the order given to ``train``."""
 
-    def __init__(self, roots: Sequence[str | Path]):
-        self.readers = [GroundTruthReader(r) for r in roots]
+    def __init__(self, roots: Sequence[str | Path], data_format: str | None = None, import_seed: int | None = None):
+        """``data_format``/``import_seed`` as for ``ObservedPool`` (the two must agree on the frames)."""
+        self.readers: list[GroundTruthReader] = [open_ground_truth(r, data_format, seed=import_seed) for r in roots]
 
     @lru_cache(maxsize=4096)
     def _view(self, dataset: int, scene: int, view: int) -> dict:

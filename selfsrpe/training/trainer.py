@@ -88,7 +88,8 @@ class Trainer:
     """Runs (or resumes) one training run; see the module docstring."""
 
     def __init__(self, data: Sequence[str | Path], out: str | Path, config: TrainingConfig, resume: bool = False,
-                 labels: PoseLabels | None = None, progress: bool = True, stop_after: int | None = None):
+                 labels: PoseLabels | None = None, progress: bool = True, stop_after: int | None = None,
+                 data_format: str | None = None, import_seed: int | None = None):
         self.out, self.config, self.labels = Path(out), config, labels
         self.progress, self.stop_after = progress, stop_after
         self.rank, self.world = _distributed()
@@ -108,7 +109,8 @@ class Trainer:
             import torch.distributed as dist
 
             dist.barrier()
-        self.pool = ObservedPool(data, progress=progress and self.rank == 0)
+        self.pool = ObservedPool(data, progress=progress and self.rank == 0, data_format=data_format,
+                                 import_seed=import_seed)
         self.renderer = PriorRenderer(self.pool.priors, config.render)
         self.meta = {"data": [str(Path(d)) for d in data], "supervised": labels is not None,
                      "observed_instances": len(self.pool), "world_size": self.world}
@@ -208,11 +210,14 @@ class Trainer:
 
 def train(data: Sequence[str | Path], out: str | Path, config: TrainingConfig | None = None, resume: bool = False,
           seed: int | None = None, labels: PoseLabels | None = None, progress: bool = True,
-          stop_after: int | None = None) -> Path:
-    """Train (or resume) a run; ``seed`` overrides the configuration's. Returns the run folder."""
+          stop_after: int | None = None, data_format: str | None = None, import_seed: int | None = None) -> Path:
+    """Train (or resume) a run; ``seed`` overrides the configuration's. Returns the run folder.
+
+    ``data_format``: the datasets' layout, native, nocs or bop (``simgen.dataset.formats``; each
+    detected when None); ``import_seed``: the point draw's seed of imports without sidecar."""
     import dataclasses
 
     config = config or TrainingConfig()
     if seed is not None:
         config = dataclasses.replace(config, seed=seed)
-    return Trainer(data, out, config, resume, labels, progress, stop_after).run()
+    return Trainer(data, out, config, resume, labels, progress, stop_after, data_format, import_seed).run()

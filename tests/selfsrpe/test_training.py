@@ -111,17 +111,28 @@ def _module_file(name: str) -> Path | None:
     return None
 
 
-def test_no_training_module_but_the_supervised_reference_reaches_the_ground_truth_reader():
+def _is_ground_truth(name: str) -> bool:
+    """The native ground-truth reader, or a ground-truth module of an importer
+    (``simgen.dataset.*_truth``: formats_truth, import_nocs_truth, import_bop_truth, ...)."""
     forbidden = "simgen.dataset.ground_truth_reader"
+    if name == forbidden or name.startswith(forbidden + "."):
+        return True
+    parts = name.split(".")
+    return parts[:2] == ["simgen", "dataset"] and len(parts) > 2 and parts[2].endswith("_truth")
+
+
+def test_no_training_module_but_the_supervised_reference_reaches_the_ground_truth_reader():
     training = sorted((REPO / "selfsrpe" / "training").glob("*.py"))
     assert len(training) >= 8
+    truth_modules = sorted(p.stem for p in (REPO / "simgen" / "dataset").glob("*_truth.py"))
+    assert {"formats_truth", "import_nocs_truth", "import_bop_truth"} <= set(truth_modules)
 
     def reaches(start: Path) -> list[str]:
         seen, stack, chain = set(), [(start, [start.stem])], []
         while stack:
             path, trail = stack.pop()
             for name in _imports(path):
-                if name == forbidden or name.startswith(forbidden + "."):
+                if _is_ground_truth(name):
                     chain.append(" -> ".join(trail + [name]))
                     continue
                 if not (name.startswith("selfsrpe") or name.startswith("simgen")):
