@@ -120,6 +120,7 @@ def _export(src: SourceDataset, out: Path, split: str, color: bool, depth_scale:
             write_json(d / f"{name}.json", content)
 
     with TruthRenderer(src) as renderer, progress_bar(total, "export bop", progress) as bar:
+        t_frames = time.perf_counter()
         for frame in src.frames():
             if frame.scene != current:
                 if current is not None:
@@ -179,6 +180,7 @@ def _export(src: SourceDataset, out: Path, split: str, color: bool, depth_scale:
             bar.update()
         if current is not None:
             flush(current)
+        t_frames = time.perf_counter() - t_frames
 
     if K0 is None:
         raise ExportError(f"{src.root}: no frames to export")
@@ -194,4 +196,4 @@ def _export(src: SourceDataset, out: Path, split: str, color: bool, depth_scale:
         f"(at least {sidecar['min_visible_pixels']} valid pixels).\nClass ids (NOCS): {NOCS_CLASS_IDS}.\n"))
     sidecar["priors"] = src.copy_priors(out)
     write_json(out / SIDECAR, sidecar)  # last: its presence marks a finished export
-    return ExportSummary("bop", out, len(src.indices), frames, len(assets), 0.0, color)
+    return ExportSummary("bop", out, len(src.indices), frames, len(assets), 0.0, t_frames, color)

@@ -40,14 +40,16 @@ class ExportSummary:
     scenes: int
     frames: int
     models: int
-    seconds: float
+    seconds: float  # all of it
+    frame_seconds: float  # the frames alone (without start-up, models, priors)
     color: bool
 
     def text(self) -> str:
-        per = 1000 * self.seconds / max(self.frames, 1)
+        per = 1000 * self.frame_seconds / max(self.frames, 1)
         colour = "with colour" if self.color else "without colour (--no-color)"
         return (f"exported {self.frames} frames of {self.scenes} scenes and {self.models} models to {self.out} "
-                f"in the {self.format.upper()} layout, {colour}, in {self.seconds:.1f} s ({per:.0f} ms per frame)")
+                f"in the {self.format.upper()} layout, {colour}, in {self.seconds:.1f} s "
+                f"({per:.0f} ms per frame after {self.seconds - self.frame_seconds:.1f} s of start-up and models)")
 
 
 def frame_stem(split: str, scene: int, view: int) -> str:
@@ -116,6 +118,7 @@ def _export(src: SourceDataset, out: Path, split: str, color: bool, progress: bo
     total = len(src.indices) * int(src.recipe["camera"].get("views", 1))
     image_id = 0
     with TruthRenderer(src) as renderer, progress_bar(total, "export nocs", progress) as bar:
+        t_frames = time.perf_counter()
         for frame in src.frames():
             stem = frame_stem(split, frame.scene, frame.view)
             where = f"{src.root}: scene {frame.scene} view {frame.view}"
@@ -166,6 +169,7 @@ def _export(src: SourceDataset, out: Path, split: str, color: bool, progress: bo
             })
             image_id += 1
             bar.update()
+        t_frames = time.perf_counter() - t_frames
     sidecar["priors"] = src.copy_priors(out)
     write_json(out / SIDECAR, sidecar)  # last: its presence marks a finished export
-    return ExportSummary("nocs", out, len(src.indices), image_id, len(assets), 0.0, color)
+    return ExportSummary("nocs", out, len(src.indices), image_id, len(assets), 0.0, t_frames, color)
