@@ -5,7 +5,14 @@ Measures steady-state throughput (workers started and warm, collision cache fill
 and two worker processes, the time per stage, and the same pipeline with PyBullet's
 ER_TINY_RENDERER in place of pyrender, per rendered view, in the same run.
 
-    .venv/bin/python scripts/bench_generation.py [--scenes 60] [--tiny-scenes 8]
+Render cost (``render_cost``): on the same settled scenes and cameras, one bare depth pass
+(``DepthRenderer.render`` without amodal counts or colour), the render stage as the pipeline runs
+it without colour and with colour (the recipe's appearance, enabled), and the former stage that
+rendered every object alone at full resolution for its amodal count (``amodal_method="exact"``),
+each the best of ``--repeats`` runs per scene; and the visible-fraction error of the ray-cast
+amodal counts against that exact method.
+
+    .venv/bin/python scripts/bench_generation.py [--scenes 60] [--tiny-scenes 8] [--cost-scenes 20]
 """
 
 from __future__ import annotations
@@ -26,8 +33,64 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+import numpy as np  # noqa: E402
+
 from simgen import generate  # noqa: E402
+from simgen.appearance import appearance_rng, draw_appearance  # noqa: E402
+from simgen.camera import sample_camera_to_world  # noqa: E402
+from simgen.pipeline import SceneGenerator, scene_rng  # noqa: E402
 from simgen.recipe import load_recipe  # noqa: E402
+
+
+def with_colour(recipe, enabled: bool):
+    """The recipe with its appearance section switched on or off (the rest of it as given)."""
+    return dataclasses.replace(recipe, appearance=dataclasses.replace(recipe.appearance, enabled=enabled))
+
+
+def _render_cost(recipe, pool, seed, indices, repeats):
+    """Render-stage milliseconds per view (sums over the scenes of the best of ``repeats``) and the
+    visible-fraction error of the ray-cast amodal counts against full-resolution passes per object."""
+    gen = SceneGenerator(with_colour(recipe, True), pool, seed)
+    cam = recipe.camera
+    totals = collections.Counter()
+    errors, pixel_errors = [], []
+    try:
+        for index in indices:
+            rng = scene_rng(seed, index)
+            scene = gen.settle_scene(index, rng, collections.Counter())
+            pose = sample_camera_to_world(rng, cam.distance, cam.elevation, cam.azimuth, cam.look_at_jitter, np.zeros(3))
+            appearance = draw_appearance(recipe.appearance, scene, appearance_rng(seed, index))
+            r = gen.renderer
+            runs = {"bare_depth_pass": lambda: r.render(scene, pose),
+                    "render_stage_without_colour": lambda: r.render(scene, pose, amodal=True),
+                    "render_stage_with_colour": lambda: r.render(scene, pose, amodal=True, appearance=appearance),
+                    "render_stage_exact_amodal": lambda: r.render(scene, pose, amodal=True, amodal_method="exact")}
+            views = {}
+            for name, run in runs.items():
+                best = float("inf")
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    views[name] = run()
+                    best = min(best, time.perf_counter() - t0)
+                totals[name] += best
+            fast, exact = views["render_stage_without_colour"], views["render_stage_exact_amodal"]
+            visible = np.bincount(exact.instance_ids.ravel(), minlength=256)
+            for inst, count in exact.amodal_pixels.items():
+                if count:
+                    errors.append(abs(min(1.0, visible[inst] / fast.amodal_pixels[inst]) - min(1.0, visible[inst] / count))
+                                  if fast.amodal_pixels[inst] else 1.0)
+                    pixel_errors.append(abs(fast.amodal_pixels[inst] - count))
+    finally:
+        gen.close()
+    n = len(indices)
+    ms = {k: round(v / n * 1000, 2) for k, v in totals.items()}
+    return ms, {
+        "instances": len(errors),
+        "visible_fraction_max_abs_error": float(np.max(errors)) if errors else 0.0,
+        "visible_fraction_mean_abs_error": float(np.mean(errors)) if errors else 0.0,
+        "amodal_pixels_max_abs_error": int(np.max(pixel_errors)) if pixel_errors else 0,
+        "instances_with_any_pixel_error": int(np.count_nonzero(pixel_errors)),
+    }
 
 
 def _throughput(recipe, pool, seed, out, workers, indices, renderer="pyrender"):
@@ -59,8 +122,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, default=60, help="scenes per pyrender measurement")
     parser.add_argument("--tiny-scenes", type=int, default=8, help="scenes for the TinyRenderer measurement")
+    parser.add_argument("--cost-scenes", type=int, default=20, help="scenes for the render-cost measurement")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per scene in the render-cost measurement (best kept)")
     parser.add_argument("--seed", type=int, default=2024)
     args = parser.parse_args()
+    load_before = os.getloadavg()
 
     recipe = load_recipe(REPO / "scenes" / "tabletop.yaml")
     recipe = dataclasses.replace(recipe, camera=dataclasses.replace(recipe.camera, width=640, height=480, views=1))
@@ -75,7 +141,9 @@ def main() -> None:
         two, _ = _throughput(recipe, pool, args.seed, out, 2, indices)
         tiny_idx = list(range(args.tiny_scenes))
         _, stages_py = _throughput(recipe, pool, args.seed, out, 1, tiny_idx)
-        tiny, stages_tiny = _throughput(recipe, pool, args.seed, out, 1, tiny_idx, renderer="tiny")
+        colour_rate, stages_colour = _throughput(with_colour(recipe, True), pool, args.seed, out, 1, tiny_idx)
+        tiny, stages_tiny = _throughput(with_colour(recipe, False), pool, args.seed, out, 1, tiny_idx, renderer="tiny")
+        cost_ms, amodal_accuracy = _render_cost(recipe, pool, args.seed, list(range(args.cost_scenes)), args.repeats)
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, no GPU (Mesa llvmpipe via EGL)",
         "recipe": "scenes/tabletop.yaml, 640x480, 1 view",
@@ -87,11 +155,29 @@ def main() -> None:
         "stage_ms_per_scene_1_worker": {k: round(v * 1000, 1) for k, v in sorted(stages_one.items())},
         "tiny_renderer_scenes_per_s_1_worker": round(tiny, 3),
         "render_ms_per_scene_pyrender": round(stages_py["render"] * 1000, 1),
+        "render_ms_per_scene_pyrender_with_colour": round(stages_colour["render"] * 1000, 1),
+        "scenes_per_s_1_worker_with_colour": round(colour_rate, 3),
         "render_ms_per_scene_tiny_renderer": round(stages_tiny["render"] * 1000, 1),
-        # Every scene has one view; its render stage is the main pass plus one pass per object
-        # (amodal counts) in both paths, so the ratio of render stages is the ratio per view.
+        # Every scene has one view. The pyrender render stage is one pass (amodal counts by ray
+        # casting, colour shaded from the pass); the TinyRenderer one is the main pass plus one
+        # pass per object (amodal counts). The ratio of render stages is the ratio per view.
         "view_speedup_vs_tiny_renderer": round(stages_tiny["render"] / stages_py["render"], 2),
-        "targets": {"scenes_per_s_1_worker": ">= 4", "speedup_2_workers": ">= 1.6", "view_speedup_vs_tiny_renderer": ">= 5"},
+        "view_speedup_vs_tiny_renderer_with_colour": round(stages_tiny["render"] / stages_colour["render"], 2),
+        "render_cost": {
+            "scenes": args.cost_scenes,
+            "ms_per_view": cost_ms,
+            "render_stage_with_colour_over_bare_pass": round(cost_ms["render_stage_with_colour"] / cost_ms["bare_depth_pass"], 3),
+            "render_stage_without_colour_over_bare_pass": round(cost_ms["render_stage_without_colour"] / cost_ms["bare_depth_pass"], 3),
+            "colour_cost_over_bare_pass": round((cost_ms["render_stage_with_colour"] - cost_ms["render_stage_without_colour"])
+                                                / cost_ms["bare_depth_pass"], 3),
+            "exact_amodal_stage_over_bare_pass": round(cost_ms["render_stage_exact_amodal"] / cost_ms["bare_depth_pass"], 3),
+            "ray_cast_amodal_accuracy": amodal_accuracy,
+        },
+        "load_average_1_5_15_min": {"before": [round(x, 2) for x in load_before],
+                                    "after": [round(x, 2) for x in os.getloadavg()]},
+        "targets": {"scenes_per_s_1_worker": ">= 4", "speedup_2_workers": ">= 1.6",
+                    "view_speedup_vs_tiny_renderer_with_colour": ">= 8",
+                    "render_stage_with_colour_over_bare_pass": "<= 2"},
     }
     print(json.dumps(result, indent=1))
 

@@ -61,7 +61,7 @@ def _model(args) -> int:
         cfg = model.config
         rng, generator = item_generators(args.seed, index, 0)
         batch, categories = view_batch(view, reader.priors(), cfg.observed_points, cfg.prior_points, rng,
-                                       f"scene {index}")
+                                       f"scene {index}", colour_channels=cfg.encoder.colour_channels)
         with torch.no_grad():
             encoded, centroid, extent = model.encode(batch, generator)
             hyp = model.hypotheses(encoded, centroid, extent)

@@ -8,7 +8,8 @@ the camera) and the visible pixel count.
 
 The draw is stable: every pixel of the view gets one random priority and an instance keeps its
 ``points_per_instance`` lowest-priority pixels, so a pixel that joins or leaves an instance's mask
-changes at most one of its points instead of redrawing the whole cloud.
+changes at most one of its points instead of redrawing the whole cloud. With a colour image, each
+point also carries the colour of its pixel; the draw is the same with or without colour.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ class InstanceObservation:
     normals: np.ndarray  # (N0, 3) float32, unit, pointing toward the camera
     visible_pixels: int
     bbox_2d: np.ndarray  # (4,) int32: u_min, v_min, u_max, v_max of the mask
+    colours: np.ndarray | None = None  # (N0, 3) uint8 sRGB of each point's pixel, when given an image
 
 
 def estimate_normals(points: np.ndarray, neighbours: int = 16) -> np.ndarray:
@@ -65,6 +67,7 @@ def extract_instances(
     points_per_instance: int,
     min_visible_pixels: int,
     rng: np.random.Generator,
+    rgb: np.ndarray | None = None,
 ) -> list[InstanceObservation]:
     """Observations of every sufficiently visible instance, in increasing instance id.
 
@@ -75,6 +78,8 @@ def extract_instances(
         categories: instance id -> category of the instances in the scene.
         rng: the view's point-draw generator; exactly one (H, W) uniform draw is taken from it,
             whatever the masks hold.
+        rgb: optional (H, W, 3) uint8 colour image on the same pixel grid: each point gets its
+            pixel's colour (``InstanceObservation.colours``).
     """
     priority = rng.random(depth.shape)
     valid = depth > 0
@@ -93,6 +98,7 @@ def extract_instances(
                 normals=estimate_normals(points),
                 visible_pixels=int(len(rows)),
                 bbox_2d=np.array([cols.min(), rows.min(), cols.max(), rows.max()], dtype=np.int32),
+                colours=None if rgb is None else np.ascontiguousarray(rgb[rows[pick], cols[pick]], dtype=np.uint8),
             )
         )
     return out

@@ -4,8 +4,10 @@
 turns a scene index into two dicts of arrays (observations and ground truth) ready to write.
 Everything random comes from the scene's own generators: ``SeedSequence([dataset_seed,
 scene_index])`` for layout, physics draws and cameras, and ``SeedSequence([dataset_seed,
-scene_index, view])`` (spawned into sensor noise and point draw) for each view. Each scene is
-settled in a fresh physics world. So the result does not depend on which worker made it, in
+scene_index, view])`` (spawned into sensor noise and point draw) for each view, and, when the
+recipe enables colour, ``SeedSequence([dataset_seed, scene_index, APPEARANCE_STREAM])`` for
+materials and lights (``simgen.appearance``), a stream no other draw shares: colour on or off,
+the layout, cameras, depth and points are the same. Each scene is settled in a fresh physics world. So the result does not depend on which worker made it, in
 what order, or which scenes came before.
 """
 
@@ -19,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from simgen import Y_SYMMETRIC_CATEGORIES
+from simgen.appearance import appearance_rng, draw_appearance
 from simgen.assets.base import PART_HANDLE
 from simgen.assets.library import AssetPool
 from simgen.camera import Intrinsics, sample_camera_to_world
@@ -86,6 +89,9 @@ class SceneGenerator:
         elif renderer == "tiny":
             from simgen.render_tiny import TinyDepthRenderer
 
+            if recipe.appearance.enabled:
+                raise ValueError("renderer 'tiny' renders no colour; set appearance.enabled: false in the recipe "
+                                 "or use renderer 'pyrender'")
             self.renderer = TinyDepthRenderer(self.intrinsics, recipe.table, cam.znear, cam.zfar)
         else:
             raise ValueError(f"unknown renderer {renderer!r}; accepted: pyrender, tiny")
@@ -150,6 +156,9 @@ class SceneGenerator:
             for _ in range(cam.views)
         ]
         timing["physics"] += time.perf_counter() - t0
+        appearance = None
+        if recipe.appearance.enabled:
+            appearance = draw_appearance(recipe.appearance, scene, appearance_rng(self.seed, index))
 
         K = self.intrinsics.matrix
         categories = {o.instance_id: o.category for o in scene.objects}
@@ -158,7 +167,10 @@ class SceneGenerator:
         num_observed = 0
         for v, cam_to_world in enumerate(scene.camera_to_world):
             t0 = time.perf_counter()
-            view = self.renderer.render(scene, cam_to_world, amodal=True)
+            if appearance is None:
+                view = self.renderer.render(scene, cam_to_world, amodal=True)
+            else:
+                view = self.renderer.render(scene, cam_to_world, amodal=True, appearance=appearance)
             timing["render"] += time.perf_counter() - t0
 
             t0 = time.perf_counter()
@@ -166,7 +178,8 @@ class SceneGenerator:
             depth = apply_depth_model(view.depth, recipe.sensor, sensor_rng)
             mask = apply_mask_noise(view.instance_ids, view.depth, recipe.sensor.mask_noise_max_pixels, sensor_rng)
             instances = extract_instances(
-                depth, mask, K, categories, obs_cfg.points_per_instance, obs_cfg.min_visible_pixels, points_rng
+                depth, mask, K, categories, obs_cfg.points_per_instance, obs_cfg.min_visible_pixels, points_rng,
+                rgb=view.rgb,
             )
             timing["clouds"] += time.perf_counter() - t0
             num_observed += len(instances)
@@ -183,6 +196,10 @@ class SceneGenerator:
             obs[p + "normals"] = np.stack([i.normals for i in instances]) if instances else np.zeros((0, n0, 3), np.float32)
             obs[p + "visible_pixels"] = np.array([i.visible_pixels for i in instances], dtype=np.int32)
             obs[p + "bbox_2d"] = np.array([i.bbox_2d for i in instances], dtype=np.int32).reshape(-1, 4)
+            if view.rgb is not None:
+                obs[p + "rgb"] = view.rgb
+                obs[p + "point_rgb"] = (np.stack([i.colours for i in instances]) if instances
+                                        else np.zeros((0, n0, 3), np.uint8))
             gt.update(_view_ground_truth(scene, v, cam_to_world, view, {i.instance_id for i in instances}, obs_cfg))
         return SceneResult(index, obs, gt, dict(rejections), dict(timing), len(scene.objects), num_observed)
 

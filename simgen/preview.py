@@ -1,4 +1,5 @@
-"""Pictures of a generated scene: depth, instance masks and partial clouds by category (PNG)."""
+"""Pictures of a generated scene: colour (when the dataset has it), depth, instance masks and
+partial clouds by category (in their points' own colours when the dataset has them) (PNG)."""
 
 from __future__ import annotations
 
@@ -27,10 +28,17 @@ def _instance_colours(mask: np.ndarray) -> np.ndarray:
 
 
 def draw_scene_preview(reader: ObservationReader, index: int, path: Path, view: int = 0) -> Path:
-    """Write a PNG of one view of scene ``index``: depth, instance masks, partial clouds."""
+    """Write a PNG of one view of scene ``index``: colour (if any), depth, instance masks, partial clouds."""
     obs = reader.scene(index).views[view]
-    fig = plt.figure(figsize=(15, 4.6), dpi=90)
-    ax = fig.add_subplot(1, 3, 1)
+    has_rgb = obs.rgb is not None
+    panels = 3 + has_rgb
+    fig = plt.figure(figsize=(5 * panels, 4.6), dpi=90)
+    if has_rgb:
+        ax = fig.add_subplot(1, panels, 1)
+        ax.imshow(obs.rgb)
+        ax.set_title(f"scene {index} view {view}: colour")
+        ax.axis("off")
+    ax = fig.add_subplot(1, panels, 1 + has_rgb)
     depth = np.where(obs.depth > 0, obs.depth, np.nan)
     # Stretch the colours over the objects and the table around them, not the far floor.
     near = obs.depth[(obs.instance_mask > 0) & (obs.depth > 0)]
@@ -40,7 +48,7 @@ def draw_scene_preview(reader: ObservationReader, index: int, path: Path, view: 
     ax.set_title(f"scene {index} view {view}: depth (white = no return)")
     ax.axis("off")
 
-    ax = fig.add_subplot(1, 3, 2)
+    ax = fig.add_subplot(1, panels, 2 + has_rgb)
     ax.imshow(_instance_colours(obs.instance_mask))
     for k, iid in enumerate(obs.instance_ids):
         u0, v0, u1, v1 = obs.bbox_2d[k]
@@ -49,11 +57,12 @@ def draw_scene_preview(reader: ObservationReader, index: int, path: Path, view: 
     ax.set_title(f"observed instance masks ({len(obs.instance_ids)} instances)")
     ax.axis("off")
 
-    ax = fig.add_subplot(1, 3, 3, projection="3d")
+    ax = fig.add_subplot(1, panels, 3 + has_rgb, projection="3d")
     for k, cat in enumerate(obs.categories):
         p = obs.points[k]
-        ax.scatter(p[:, 0], p[:, 2], -p[:, 1], s=0.6, color=CATEGORY_COLOURS[str(cat)],
-                   label=str(cat) if str(cat) not in [str(c) for c in obs.categories[:k]] else None)
+        style = dict(c=obs.point_rgb[k] / 255.0) if obs.point_rgb is not None else dict(color=CATEGORY_COLOURS[str(cat)])
+        ax.scatter(p[:, 0], p[:, 2], -p[:, 1], s=0.6, **style,
+                   label=str(cat) if str(cat) not in [str(c) for c in obs.categories[:k]] and not has_rgb else None)
     if len(obs.categories):
         allp = obs.points.reshape(-1, 3)
         lo, hi = np.percentile(allp, 2, axis=0), np.percentile(allp, 98, axis=0)  # robust to mask bleed
@@ -61,12 +70,13 @@ def draw_scene_preview(reader: ObservationReader, index: int, path: Path, view: 
         ax.set_xlim(centre[0] - half, centre[0] + half)
         ax.set_ylim(centre[2] - half, centre[2] + half)
         ax.set_zlim(-centre[1] - half, -centre[1] + half)
-        ax.legend(loc="upper left", fontsize=7, markerscale=8)
+        if not has_rgb:
+            ax.legend(loc="upper left", fontsize=7, markerscale=8)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("z (m)")
     ax.set_zlabel("-y (m)")
     ax.view_init(elev=20, azim=-70)
-    ax.set_title("partial clouds (camera frame) by category")
+    ax.set_title("partial clouds (camera frame), point colours" if has_rgb else "partial clouds (camera frame) by category")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

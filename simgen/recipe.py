@@ -213,6 +213,68 @@ class ObservationConfig:
     prior_points: int = 2048
 
 
+TEXTURE_KINDS = ("none", "stripes", "checker", "noise")
+
+
+@dataclasses.dataclass(frozen=True)
+class HSVRange:
+    """A range of colours: hue, saturation and value each drawn uniformly from ``[min, max]``.
+
+    Hue is a fraction of the colour wheel (0 red, 1/3 green, 2/3 blue); it may run up to 2 to wrap
+    (``[0.9, 1.1]``: reds). Saturation and value are in [0, 1]; colours are sRGB.
+    """
+
+    hue: tuple[float, float] = (0.0, 1.0)
+    saturation: tuple[float, float] = (0.25, 0.9)
+    value: tuple[float, float] = (0.25, 0.95)
+
+
+@dataclasses.dataclass(frozen=True)
+class LightsConfig:
+    """Directional lights (no shadows), drawn per scene: how many, from where, how strong."""
+
+    count: tuple[int, int] = (1, 3)
+    #: Elevation of the direction toward each light above the table plane, and its azimuth.
+    elevation_deg: tuple[float, float] = (25.0, 85.0)
+    azimuth_deg: tuple[float, float] = (0.0, 360.0)
+    #: Irradiance of each light on a surface facing it (1 shows the full albedo).
+    intensity: tuple[float, float] = (0.3, 0.7)
+    #: Irradiance every surface receives.
+    ambient: tuple[float, float] = (0.15, 0.35)
+
+
+@dataclasses.dataclass(frozen=True)
+class AppearanceConfig:
+    """Colour: the RGB image and per-point colours (``view_{v}/rgb``, ``view_{v}/point_rgb``).
+
+    Off by default. When on, each scene draws its lights, table, floor and backdrop colours and one
+    material per object from a generator of its own (see ``simgen.appearance``), so depth, points
+    and ground truth are the same with colour on or off.
+    """
+
+    enabled: bool = False
+    #: Object base colours (and texture second colours), for every category not in ``categories``.
+    objects: HSVRange = HSVRange()
+    #: Per-category colour ranges that replace ``objects`` for that category.
+    categories: dict[str, HSVRange] = dataclasses.field(default_factory=dict)
+    #: Relative draw weights of the procedural textures (none, stripes, checker, noise).
+    textures: dict[str, float] = dataclasses.field(default_factory=lambda: {"none": 1.0})
+    #: Texture periods per NOCS unit (the object's bounding-box diagonal).
+    texture_scale: tuple[float, float] = (3.0, 10.0)
+    #: A user mesh that carries its own colours (face, vertex or texture) shows them.
+    use_mesh_colours: bool = True
+    table: HSVRange = HSVRange(hue=(0.05, 0.12), saturation=(0.15, 0.5), value=(0.35, 0.8))
+    floor: HSVRange = HSVRange(hue=(0.0, 1.0), saturation=(0.0, 0.2), value=(0.15, 0.45))
+    #: Colour of pixels with no return (beyond the far plane), unlit.
+    backdrop: HSVRange = HSVRange(hue=(0.0, 1.0), saturation=(0.0, 0.1), value=(0.6, 0.9))
+    lights: LightsConfig = LightsConfig()
+
+    def __hash__(self) -> int:  # the dict fields would make the recipe unhashable
+        return hash((self.enabled, self.objects, tuple(sorted(self.categories.items())),
+                     tuple(sorted(self.textures.items())), self.texture_scale, self.use_mesh_colours,
+                     self.table, self.floor, self.backdrop, self.lights))
+
+
 @dataclasses.dataclass(frozen=True)
 class Recipe:
     name: str = "tabletop"
@@ -225,6 +287,7 @@ class Recipe:
     camera: CameraConfig = CameraConfig()
     sensor: SensorConfig = SensorConfig()
     observation: ObservationConfig = ObservationConfig()
+    appearance: AppearanceConfig = AppearanceConfig()
 
 
 def validate_recipe(recipe: Recipe, where: str) -> Recipe:
@@ -281,7 +344,40 @@ def validate_recipe(recipe: Recipe, where: str) -> Recipe:
     ob = recipe.observation
     if ob.points_per_instance < 1 or ob.min_visible_pixels < 1 or ob.gt_dense_points < 1 or ob.prior_points < 1:
         raise ConfigError(f"{where}: observation: point counts and min_visible_pixels must be >= 1")
+    check_appearance(recipe.appearance, f"{where}: appearance")
     return recipe
+
+
+def _check_hsv(r: HSVRange, where: str) -> None:
+    check_range(f"{where}.hue", r.hue, lo=0.0, hi=2.0)
+    check_range(f"{where}.saturation", r.saturation, lo=0.0, hi=1.0)
+    check_range(f"{where}.value", r.value, lo=0.0, hi=1.0)
+
+
+def check_appearance(a: AppearanceConfig, where: str) -> None:
+    """Raise ConfigError naming ``where`` and the key when the colour section is inconsistent."""
+    for key in ("objects", "table", "floor", "backdrop"):
+        _check_hsv(getattr(a, key), f"{where}.{key}")
+    for category, r in a.categories.items():
+        if category not in CATEGORIES:
+            raise ConfigError(f"{where}.categories: unknown category {category!r}; known: {', '.join(CATEGORIES)}")
+        _check_hsv(r, f"{where}.categories.{category}")
+    if not a.textures:
+        raise ConfigError(f"{where}.textures is empty; give weights, e.g. {{none: 1.0}}")
+    for name, w in a.textures.items():
+        if name not in TEXTURE_KINDS:
+            raise ConfigError(f"{where}.textures: unknown texture {name!r}; accepted: {', '.join(TEXTURE_KINDS)}")
+        if not (w >= 0 and math.isfinite(w)):
+            raise ConfigError(f"{where}.textures.{name}: weight must be a finite number >= 0, got {w}")
+    if sum(a.textures.values()) <= 0:
+        raise ConfigError(f"{where}.textures: the weights are all zero")
+    check_range(f"{where}.texture_scale", a.texture_scale, lo=1e-3, hi=1e3)
+    lights = a.lights
+    check_range(f"{where}.lights.count", lights.count, lo=0, hi=8)
+    check_range(f"{where}.lights.elevation_deg", lights.elevation_deg, lo=0.0, hi=90.0)
+    check_range(f"{where}.lights.azimuth_deg", lights.azimuth_deg, lo=-360.0, hi=720.0)
+    check_range(f"{where}.lights.intensity", lights.intensity, lo=0.0, hi=10.0)
+    check_range(f"{where}.lights.ambient", lights.ambient, lo=0.0, hi=10.0)
 
 
 def check_user_mesh_size(size: UserMeshSizeConfig, where: str) -> None:

@@ -1,9 +1,20 @@
-"""pyrender adapter: metric z-depth and an instance/part id image in one offscreen pass.
+"""pyrender adapter: metric z-depth, instance/part ids and (optionally) colour from one offscreen pass.
 
 The scene's OpenCV camera poses are converted to pyrender's OpenGL convention here, and only
 here (``OPENCV_TO_OPENGL``). Ids: 0 is background (table, floor, nothing); objects carry their
 1-based instance id. Part ids mark the mug handle (``PART_HANDLE``) so that its visibility can be
-measured per view.
+measured per view. A third segmentation channel names the static surface hit (table top, sides,
+floor: ``simgen.appearance.SURFACE_*``), which the colour shading reads.
+
+Render cost: one rasterised pass per view. The amodal pixel count of each object (for the visible
+fraction) is not rendered: it is the object's visible pixels plus those pixels inside its projected
+box that show another object and whose ray, cast against the object alone
+(``open3d.t.geometry.RaycastingScene``), hits it behind that occluder. Compared with rendering each
+object alone at full resolution (``amodal_method="exact"``, one pass per object) it misses only
+the pixels of an object hidden by the table or the floor (an object below the table top) and
+pixels whose centre lies on the object's silhouette edge, where ray and rasteriser may disagree:
+on 20 tabletop scenes the visible fraction differs by at most a few 1e-4 (see
+``scripts/bench_generation.py``, ``visible_fraction_error``).
 """
 
 from __future__ import annotations
@@ -14,14 +25,16 @@ import os
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 import numpy as np
+import open3d as o3d
 import pyrender
 import trimesh
 
+from simgen import appearance as colour
 from simgen.assets.base import Asset
 from simgen.camera import Intrinsics
 from simgen.recipe import TableConfig
 from simgen.scene import Scene
-from simgen.transforms import OPENCV_TO_OPENGL, make_transform
+from simgen.transforms import OPENCV_TO_OPENGL, invert, make_transform
 
 
 def table_and_floor(table: TableConfig) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
@@ -31,6 +44,21 @@ def table_and_floor(table: TableConfig) -> tuple[trimesh.Trimesh, trimesh.Trimes
     floor = trimesh.creation.box((20.0, 20.0, 0.02))
     floor.apply_translation([0, 0, -table.floor_depth - 0.01])
     return table_box, floor
+
+
+def static_surfaces(table: TableConfig) -> list[tuple[trimesh.Trimesh, int]]:
+    """The table and floor split into faces of one static surface class each (``SURFACE_*``).
+
+    The same triangles as ``table_and_floor`` (so the depth they rasterise is the same), grouped by
+    the table face they belong to; the whole floor is one class.
+    """
+    table_box, floor = table_and_floor(table)
+    classes = {(0, 0, 1): colour.SURFACE_TABLE_TOP, (1, 0, 0): colour.SURFACE_TABLE_SIDE_PX,
+               (-1, 0, 0): colour.SURFACE_TABLE_SIDE_NX, (0, 1, 0): colour.SURFACE_TABLE_SIDE_PY,
+               (0, -1, 0): colour.SURFACE_TABLE_SIDE_NY, (0, 0, -1): colour.SURFACE_TABLE_BOTTOM}
+    face_class = np.array([classes[tuple(int(x) for x in np.round(n))] for n in table_box.face_normals])
+    out = [(table_box.submesh([np.flatnonzero(face_class == c)], append=True), int(c)) for c in np.unique(face_class)]
+    return out + [(floor, colour.SURFACE_FLOOR)]
 
 
 #: Offscreen renderers made by ``DepthRenderer`` and not yet deleted, in this process.
@@ -72,14 +100,22 @@ class RenderedView:
         depth: (H, W) float32 z-depth in metres, 0 = no return.
         instance_ids: (H, W) int32, 0 = background, else the instance id.
         part_ids: (H, W) uint8 part label of the visible surface (meaningful where instance_ids > 0).
-        amodal_pixels: instance id -> pixel count of the instance rendered alone (unoccluded),
-            filled when ``render(..., amodal=True)``.
+        amodal_pixels: instance id -> pixel count of the instance alone (unoccluded), filled when
+            ``render(..., amodal=True)``.
+        rgb: (H, W, 3) uint8 sRGB colour image on the same pixel grid, when rendered with an
+            appearance; else None.
+        surface_ids: (H, W) uint8 static surface class where ``instance_ids`` is 0 (``SURFACE_*``).
     """
 
     depth: np.ndarray
     instance_ids: np.ndarray
     part_ids: np.ndarray
     amodal_pixels: dict[int, int] = dataclasses.field(default_factory=dict)
+    rgb: np.ndarray | None = None
+    surface_ids: np.ndarray | None = None
+
+
+AMODAL_METHODS = ("raycast", "exact")
 
 
 class DepthRenderer:
@@ -92,7 +128,9 @@ class DepthRenderer:
         self._renderer = pyrender.OffscreenRenderer(intrinsics.width, intrinsics.height)
         _live_renderers += 1
         self._asset_meshes: dict[str, list[tuple[pyrender.Mesh, int]]] = {}
-        self._static = [pyrender.Mesh.from_trimesh(m) for m in table_and_floor(table)]
+        self._static = [(pyrender.Mesh.from_trimesh(m), c) for m, c in static_surfaces(table)]
+        self._ray_key = None
+        self._ray_scenes: dict[int, o3d.t.geometry.RaycastingScene] = {}
 
     def close(self) -> None:
         """Free this renderer's GL resources (idempotent); other renderers of the process stay usable."""
@@ -121,18 +159,23 @@ class DepthRenderer:
             self._asset_meshes[asset.asset_id] = cached
         return cached
 
-    def render(self, scene: Scene, camera_to_world: np.ndarray, amodal: bool = False) -> RenderedView:
+    def render(self, scene: Scene, camera_to_world: np.ndarray, amodal: bool = False,
+               appearance: "colour.SceneAppearance | None" = None, amodal_method: str = "raycast") -> RenderedView:
         """Render the scene from one OpenCV camera-to-world (4, 4) pose.
 
-        With ``amodal``, each object is also rendered alone (nodes left out of the segmentation
-        map are not drawn), to count its unoccluded pixels for the visible fraction.
+        With ``amodal``, each object's unoccluded pixel count for the visible fraction: by ray
+        casting (``"raycast"``, see the module docstring) or by rendering each object alone at
+        full resolution (``"exact"``, one more pass per object). With an ``appearance`` (materials
+        and lights of the scene), the colour image, shaded from the same pass.
         """
+        if amodal_method not in AMODAL_METHODS:
+            raise ValueError(f"unknown amodal_method {amodal_method!r}; accepted: {', '.join(AMODAL_METHODS)}")
         k = self.intrinsics
         pr_scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0, 0, 0])
         seg_map = {}
         object_nodes: dict[int, list] = {}
-        for mesh in self._static:
-            seg_map[pr_scene.add(mesh)] = (0, 0, 0)
+        for mesh, surface in self._static:
+            seg_map[pr_scene.add(mesh)] = (0, 0, surface)
         for obj in scene.objects:
             if not 0 < obj.instance_id < 256:
                 raise ValueError(f"instance id {obj.instance_id} outside 1..255 cannot be encoded")
@@ -150,11 +193,127 @@ class DepthRenderer:
             depth=np.ascontiguousarray(depth, dtype=np.float32),
             instance_ids=seg[..., 0].astype(np.int32),
             part_ids=seg[..., 1].copy(),
+            surface_ids=seg[..., 2].copy(),
         )
-        if amodal:
+        if amodal and amodal_method == "exact":
             for inst, nodes in object_nodes.items():
                 _, alone = self._renderer.render(
                     pr_scene, flags=pyrender.RenderFlags.SEG, seg_node_map={n: (inst, 0, 0) for n in nodes}
                 )
                 view.amodal_pixels[inst] = int(np.count_nonzero(alone))
+        elif amodal:
+            view.amodal_pixels = self._raycast_amodal(scene, camera_to_world, view.instance_ids)
+        if appearance is not None:
+            view.rgb = self._shade(scene, camera_to_world, view, appearance)
         return view
+
+    # -- ray casting: amodal counts and the triangles under pixels ---------------------------------
+
+    def _object_ray_scenes(self, scene: Scene) -> dict[int, o3d.t.geometry.RaycastingScene]:
+        """One ray-casting scene per object (world frame), built once per scene layout."""
+        key = (scene.scene_index, tuple((o.instance_id, o.asset.asset_id, o.nocs_to_world.tobytes()) for o in scene.objects))
+        if key != self._ray_key:
+            self._ray_scenes = {}
+            for obj in scene.objects:
+                rs = o3d.t.geometry.RaycastingScene()
+                rs.add_triangles(o3d.core.Tensor(obj.metric_vertices_world().astype(np.float32)),
+                                 o3d.core.Tensor(np.asarray(obj.asset.mesh.faces, dtype=np.uint32)))
+                self._ray_scenes[obj.instance_id] = rs
+            self._ray_key = key
+        return self._ray_scenes
+
+    def _rays(self, camera_to_world: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> o3d.core.Tensor:
+        """(M, 6) float32 world-frame rays (origin, direction with unit z in the camera) through pixel centres."""
+        k = self.intrinsics
+        d = np.stack([(cols - k.cx) / k.fx, (rows - k.cy) / k.fy, np.ones(len(rows))], 1) @ camera_to_world[:3, :3].T
+        o = np.broadcast_to(camera_to_world[:3, 3], d.shape)
+        return o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32))
+
+    def _box(self, obj, world_to_cam: np.ndarray) -> tuple[int, int, int, int]:
+        """Pixel box (u0, v0, u1, v1), end-exclusive, holding the projection of the object's bounding box."""
+        k = self.intrinsics
+        lo, hi = np.asarray(obj.asset.mesh.bounds) * obj.scale
+        corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        cam = (world_to_cam @ obj.nocs_to_world @ corners.T)[:3]
+        if np.any(cam[2] <= 1e-6):  # the box reaches behind the camera: search the whole image
+            return 0, 0, k.width, k.height
+        u, v = k.fx * cam[0] / cam[2] + k.cx, k.fy * cam[1] / cam[2] + k.cy
+        u0, v0 = max(int(np.floor(u.min())), 0), max(int(np.floor(v.min())), 0)
+        u1, v1 = min(int(np.ceil(u.max())) + 1, k.width), min(int(np.ceil(v.max())) + 1, k.height)
+        return u0, v0, max(u0, u1), max(v0, v1)
+
+    def _raycast_amodal(self, scene: Scene, camera_to_world: np.ndarray, ids: np.ndarray) -> dict[int, int]:
+        """Instance id -> unoccluded pixel count: visible pixels + occluded pixels found by rays."""
+        scenes = self._object_ray_scenes(scene)
+        world_to_cam = invert(camera_to_world)
+        visible = np.bincount(ids.ravel(), minlength=256)
+        out = {}
+        for obj in scene.objects:
+            inst = obj.instance_id
+            u0, v0, u1, v1 = self._box(obj, world_to_cam)
+            crop = ids[v0:v1, u0:u1]
+            rows, cols = np.nonzero((crop > 0) & (crop != inst))  # pixels showing another object
+            hidden = 0
+            if len(rows):
+                hit = scenes[inst].test_occlusions(self._rays(camera_to_world, rows + v0, cols + u0)).numpy()
+                hidden = int(np.count_nonzero(hit))
+            out[inst] = int(visible[inst]) + hidden
+        return out
+
+    # -- colour -------------------------------------------------------------------------------------
+
+    def _shade(self, scene: Scene, camera_to_world: np.ndarray, view: RenderedView,
+               appearance: "colour.SceneAppearance") -> np.ndarray:
+        """(H, W, 3) uint8 sRGB image of the view (see ``simgen.appearance``).
+
+        Static surfaces are flat and the lights directional, so each surface class has one colour
+        per view (a table lookup); only object pixels are shaded one by one, grouped by instance.
+        """
+        k = self.intrinsics
+        h, w = view.depth.shape
+        world_to_cam_rot = camera_to_world[:3, :3].T
+        image = colour.pack_rgb(colour.surface_lut(appearance, world_to_cam_rot))[view.surface_ids]  # (H, W) uint32
+        ids = view.instance_ids
+        flat = np.flatnonzero(ids.ravel())
+        if len(flat):
+            pixel_ids = ids.ravel()[flat].astype(np.uint8)
+            order = np.argsort(pixel_ids, kind="stable")  # one contiguous run of pixels per instance
+            flat, pixel_ids = flat[order], pixel_ids[order]
+            rows, cols = np.divmod(flat, w)
+            normals = colour.depth_normals(view.depth, ids, rows, cols, k.fx, k.fy, k.cx, k.cy)
+            albedo = np.empty((len(flat), 3), np.float32)
+            world_to_cam = invert(camera_to_world)
+            for obj in scene.objects:
+                a, b = np.searchsorted(pixel_ids, [obj.instance_id, obj.instance_id + 1])
+                if a == b:
+                    continue
+                m = appearance.materials[obj.instance_id]
+                own = obj.asset.corner_colours if m.mesh_colours else None
+                if own is not None:
+                    albedo[a:b] = self._mesh_colours(scene, obj, camera_to_world, rows[a:b], cols[a:b], own, m.base)
+                elif m.texture == "none":
+                    albedo[a:b] = m.base
+                else:
+                    z = view.depth.ravel()[flat[a:b]]
+                    p_cam = np.stack([(cols[a:b] - np.float32(k.cx)) * np.float32(1 / k.fx) * z,
+                                      (rows[a:b] - np.float32(k.cy)) * np.float32(1 / k.fy) * z, z], 1)
+                    to_cam = world_to_cam @ obj.nocs_to_world
+                    p_nocs = colour.dot3(p_cam - to_cam[:3, 3].astype(np.float32), to_cam[:3, :3] / obj.scale)
+                    t = colour.texture_mix(m, p_nocs)[:, None]
+                    albedo[a:b] = m.base + t * (m.second - m.base)
+            shaded = colour.linear_to_srgb8(colour.lambert(albedo, normals, appearance, world_to_cam_rot))
+            image.ravel()[flat] = colour.pack_rgb(shaded)
+        return np.ascontiguousarray(image.view(np.uint8).reshape(h, w, 4)[..., :3])
+
+    def _mesh_colours(self, scene, obj, camera_to_world, rows, cols, corner_colours, fallback) -> np.ndarray:
+        """(M, 3) linear albedo of an asset's own corner colours under the given pixels (ray cast)."""
+        hit = self._object_ray_scenes(scene)[obj.instance_id].cast_rays(self._rays(camera_to_world, rows, cols))
+        face = hit["primitive_ids"].numpy().astype(np.int64)
+        uv = hit["primitive_uvs"].numpy()
+        ok = face < len(corner_colours)  # a miss (a ray grazing the silhouette) has an invalid id
+        out = np.broadcast_to(fallback, (len(rows), 3)).astype(np.float32)
+        if ok.any():
+            c = colour.srgb_to_linear(corner_colours[face[ok]].astype(np.float32) / 255.0)  # (m, 3 corners, 3)
+            w = np.stack([1 - uv[ok, 0] - uv[ok, 1], uv[ok, 0], uv[ok, 1]], 1)[:, :, None]
+            out[ok] = (c * w).sum(1)
+        return out

@@ -1,8 +1,9 @@
 """Instances as network batches: what the estimator and a trainer feed to ``SelfSRPE``.
 
 ``InstanceBatch`` stacks K instances with padding masks; ``view_batch`` builds one from a
-view's observations (partial clouds, normals, categories) and the category priors — inputs a
-trainer may read; no ground truth is involved. Randomness (which points are kept) comes only
+view's observations (partial clouds, normals, categories, and the points' colours for a model
+with ``encoder.colour_channels`` = 3) and the category priors — inputs a trainer may read; no
+ground truth is involved. Randomness (which points are kept) comes only
 from the numpy Generator passed in.
 """
 
@@ -71,13 +72,35 @@ class InstanceBatch:
                              None if colour is None else torch.from_numpy(colour))
 
 
+#: Colour channels a simgen dataset gives each point (``view_{v}/point_rgb``: sRGB).
+POINT_COLOUR_CHANNELS = 3
+
+
+def point_colours(point_rgb: np.ndarray | None, colour_channels: int, where: str) -> np.ndarray | None:
+    """(K, N0, 3) float32 colours in [0, 1] (``point_rgb / 255``) for a model with ``colour_channels``
+    (None when it takes none); ValueError naming ``where`` when the model and the data disagree."""
+    if colour_channels == 0:
+        return None
+    if colour_channels != POINT_COLOUR_CHANNELS:
+        raise ValueError(f"{where}: the model takes {colour_channels} colour channels (encoder.colour_channels), "
+                         f"simgen point colours have {POINT_COLOUR_CHANNELS} (RGB)")
+    if point_rgb is None:
+        raise ValueError(f"{where}: the model takes RGB point colours (encoder.colour_channels = 3) but the data "
+                         f"have none (no view_{{v}}/point_rgb); generate the dataset with appearance.enabled: true "
+                         f"in its recipe, or use a model with encoder.colour_channels = 0")
+    return np.asarray(point_rgb, np.float32) / 255.0
+
+
 def view_batch(view: ViewObservation, priors: dict[str, np.ndarray], observed_points: int, prior_points: int,
-               rng: np.random.Generator, where: str = "view") -> tuple[InstanceBatch, list[str]]:
+               rng: np.random.Generator, where: str = "view", colour_channels: int = 0
+               ) -> tuple[InstanceBatch, list[str]]:
     """All observed instances of a view as one padded batch (and their categories).
 
     Each cloud's distinct points (a cloud drawn with replacement repeats some, which would bias
     the centroid and radius that normalise it) are subsampled to ``observed_points`` (or padded, if
-    fewer); priors are resampled to ``prior_points``.
+    fewer); priors are resampled to ``prior_points``. ``colour_channels`` = 3 adds each point's
+    colour (``view.point_rgb / 255``, taken with the same indices); a view without colours is then
+    an error. The draws from ``rng`` are the same with or without colours.
     """
     categories = [str(c) for c in view.categories]
     missing = sorted(set(categories) - set(priors))
@@ -86,9 +109,11 @@ def view_batch(view: ViewObservation, priors: dict[str, np.ndarray], observed_po
     for i in range(len(categories)):
         if len(view.points[i]) == 0 or not (np.isfinite(view.points[i]).all() and np.isfinite(view.normals[i]).all()):
             raise ValueError(f"{where}: instance {view.instance_ids[i]} has no points or non-finite ones")
+    colours = point_colours(view.point_rgb, colour_channels, where)
     clouds, normals = list(view.points), list(view.normals)
     prior_sets = [resample_points(priors[c], prior_points, rng) for c in categories]
-    return InstanceBatch.from_clouds(clouds, normals, prior_sets, observed_points, rng), categories
+    return InstanceBatch.from_clouds(clouds, normals, prior_sets, observed_points, rng,
+                                     None if colours is None else list(colours)), categories
 
 
 def resample_points(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:

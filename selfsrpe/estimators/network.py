@@ -124,7 +124,8 @@ class NetworkEstimator(PerViewEstimator):
             return []
         rng, generator = self.view_generators(scene_index, view_index)
         batch, categories = view_batch(view, priors, self.model.config.observed_points,
-                                       self.model.config.prior_points, rng, f"scene {scene_index} view {view_index}")
+                                       self.model.config.prior_points, rng, f"scene {scene_index} view {view_index}",
+                                       colour_channels=self.model.config.encoder.colour_channels)
         k = len(categories)
         up = up_in_camera(torch.as_tensor(view.camera_to_world, dtype=batch.points.dtype)).expand(k, 3)
         result = self.model.estimate(batch, self.sampler, generator=generator, up=up)

@@ -35,13 +35,15 @@ class InstanceKey:
 @dataclasses.dataclass
 class ObservedInstance:
     """One observed instance: cloud (N, 3) and normals (N, 3), camera frame, metres; the world's up
-    axis (3,) in the camera frame (from camera_to_world); its category."""
+    axis (3,) in the camera frame (from camera_to_world); its category; and, when its dataset has
+    colour, the points' colours (N, 3) float32 in [0, 1] (``point_rgb / 255``), else None."""
 
     key: InstanceKey
     category: str
     points: np.ndarray
     normals: np.ndarray
     up: np.ndarray
+    colours: np.ndarray | None = None
 
 
 class ObservedPool:
@@ -75,10 +77,15 @@ class ObservedPool:
                     keep = np.isfinite(pts).all(1) & np.isfinite(view.normals[i]).all(1)
                     if len(np.unique(pts[keep], axis=0)) < min_points:
                         continue
+                    rgb = getattr(view, "point_rgb", None)
+                    colours = None if rgb is None else np.asarray(rgb[i], np.float32)[keep] / 255.0
                     self.instances.append(ObservedInstance(InstanceKey(d, index, v, int(iid)), str(view.categories[i]),
-                                                           pts[keep], np.asarray(view.normals[i], np.float32)[keep], up))
+                                                           pts[keep], np.asarray(view.normals[i], np.float32)[keep], up,
+                                                           colours))
         if not self.instances:
             raise ValueError(f"no observed instance with >= {min_points} points in {[str(r) for r in self.roots]}")
+        #: Datasets (roots) whose instances carry no point colours.
+        self.without_colours = sorted({str(self.roots[x.key.dataset]) for x in self.instances if x.colours is None})
         self.by_category: dict[str, np.ndarray] = {}
         for c in sorted({x.category for x in self.instances}):
             self.by_category[c] = np.array([i for i, x in enumerate(self.instances) if x.category == c])

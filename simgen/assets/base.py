@@ -35,6 +35,9 @@ class Asset:
         metric_scale: bounding-box diagonal of the real object, metres.
         params: shape parameters that produced the mesh (metric units), empty for user meshes.
         source: where it came from (family name or file path), for error messages and ground truth.
+        corner_colours: (F, 3, 3) uint8 sRGB colour at each corner of each face of ``mesh``: a user
+            mesh's own face or vertex colours, or its texture sampled at the corners' UVs; None
+            when the mesh has no colours of its own (procedural shapes).
     """
 
     category: str
@@ -44,6 +47,7 @@ class Asset:
     metric_scale: float
     params: dict[str, float]
     source: str
+    corner_colours: np.ndarray | None = None
 
     @property
     def size(self) -> np.ndarray:

@@ -23,8 +23,11 @@ a glTF node or mesh, case-insensitive) when it has one, else the faces found by
 ``simgen.assets.handles.detect_mug_handle``; with ``mug_handle="declared"`` a mug without a
 named handle part is an error.
 
-Only geometry is kept (simgen renders depth): vertices are merged by position, so seams of UV
-maps or normals do not open the surface. A mesh must be a closed volume (physics needs its
+Geometry is merged: vertices are merged by position, so seams of UV maps or normals do not open
+the surface. A file's colours are kept per face corner (``Asset.corner_colours``, for the colour
+image when the recipe enables it): face colours, vertex colours, or a texture sampled at each
+corner's UV (detail finer than a triangle is lost); parts without colours of their own in a file
+that has some are mid grey. A mesh must be a closed volume (physics needs its
 mass); a file that cannot be used is an error in strict mode and skipped with a warning in
 lenient mode.
 """
@@ -169,7 +172,7 @@ def _load_asset(path: Path, category: str, used_ids: dict[str, Path], size: User
     asset_id = f"{category}-{path.stem}"
     if asset_id in used_ids:
         raise AssetError(f"{path}: duplicate asset id {asset_id!r} (also from {used_ids[asset_id]})")
-    mesh, declared_handle = _read_geometry(path)
+    mesh, declared_handle, corner_colours = _read_geometry(path)
     validate_mesh(mesh, str(path), require_watertight=True)
     nocs_mesh, file_diagonal = to_nocs(mesh)
     rng = np.random.default_rng(np.random.SeedSequence([seed, SIZE_STREAM, name_key(category), name_key(path.stem)]))
@@ -187,7 +190,7 @@ def _load_asset(path: Path, category: str, used_ids: dict[str, Path], size: User
             labels = detect_mug_handle(nocs_mesh)
             handle = "detected" if np.any(labels == PART_HANDLE) else "none"
     return Asset(category=category, asset_id=asset_id, mesh=nocs_mesh, part_labels=labels,
-                 metric_scale=metric_scale, params={}, source=str(path)), handle
+                 metric_scale=metric_scale, params={}, source=str(path), corner_colours=corner_colours), handle
 
 
 def _metric_scale(path: Path, category: str, file_diagonal: float, size: UserMeshSizeConfig,
@@ -205,16 +208,36 @@ def _metric_scale(path: Path, category: str, file_diagonal: float, size: UserMes
     return float(diagonal * rng.uniform(1.0 - size.jitter, 1.0 + size.jitter))
 
 
-def _read_geometry(path: Path) -> tuple[trimesh.Trimesh, np.ndarray]:
-    """The file's triangles as one mesh with vertices merged by position, and (F,) bool, the
-    faces of parts named like a handle (all False when none is)."""
+#: Colour of the faces of an uncoloured part in a file whose other parts have colours (sRGB).
+UNCOLOURED_PART = (128, 128, 128)
+
+
+def _corner_colours(part: trimesh.Trimesh) -> np.ndarray | None:
+    """(F, 3, 3) uint8 sRGB colours at the corners of the part's faces, or None if it has none."""
+    visual = part.visual
+    try:
+        if visual.kind == "texture":
+            visual = visual.to_color()  # the texture (or material colour) sampled at the vertices' UVs
+        if visual.kind == "face":
+            return np.repeat(np.asarray(visual.face_colors)[:, None, :3], 3, axis=1).astype(np.uint8)
+        if visual.kind == "vertex":
+            return np.asarray(visual.vertex_colors)[np.asarray(part.faces)][..., :3].astype(np.uint8)
+    except Exception:  # a texture trimesh cannot sample (no UVs, unreadable image): no colours
+        return None
+    return None
+
+
+def _read_geometry(path: Path) -> tuple[trimesh.Trimesh, np.ndarray, np.ndarray | None]:
+    """The file's triangles as one mesh with vertices merged by position, (F,) bool, the
+    faces of parts named like a handle (all False when none is), and the (F, 3, 3) uint8 corner
+    colours of the faces (None when no part has colours)."""
     # OBJ objects and groups are kept apart so that their names can declare a handle.
     options = {"split_objects": True, "split_groups": True, "group_material": False} if path.suffix.lower() == ".obj" else {}
     try:
         scene = trimesh.load_scene(path, **options)
     except Exception as error:  # trimesh raises many types for corrupt files
         raise AssetError(f"{path}: unreadable ({type(error).__name__}: {error})") from error
-    vertices, faces, handle, offset, other = [], [], [], 0, None
+    vertices, faces, handle, colours, offset, other = [], [], [], [], 0, None
     # File order of the geometries, then instancing nodes by name: the face order is reproducible.
     instances = [(str(node), name) for name in scene.geometry for node in sorted(scene.graph.geometry_nodes.get(name, ()))]
     for node, geometry_name in instances:
@@ -229,14 +252,19 @@ def _read_geometry(path: Path) -> tuple[trimesh.Trimesh, np.ndarray]:
         faces.append(np.asarray(part.faces, dtype=np.int64) + offset)
         named = bool(HANDLE_PART_NAME.search(node) or HANDLE_PART_NAME.search(str(geometry_name)))
         handle.append(np.full(len(part.faces), named))
+        colours.append(_corner_colours(part))
         offset += len(part.vertices)
     if not faces:
         if other is not None:
             raise AssetError(f"{path}: not a triangle mesh (loaded a {other})")
-        return trimesh.Trimesh(), np.zeros(0, dtype=bool)
+        return trimesh.Trimesh(), np.zeros(0, dtype=bool), None
     # process=True merges vertices by position; without validation it keeps every face in order.
     mesh = trimesh.Trimesh(vertices=np.vstack(vertices), faces=np.vstack(faces), process=True)
     handle_faces = np.concatenate(handle)
     if len(mesh.faces) != len(handle_faces):
         raise AssetError(f"{path}: merging vertices by position dropped faces, so named parts cannot be mapped")
-    return mesh, handle_faces
+    corner_colours = None
+    if any(c is not None for c in colours):
+        corner_colours = np.concatenate([np.full((len(f), 3, 3), UNCOLOURED_PART, np.uint8) if c is None else c
+                                         for c, f in zip(colours, faces)])
+    return mesh, handle_faces, corner_colours

@@ -36,6 +36,8 @@ class ViewObservation:
         normals: (K, N0, 3) float32 unit normals facing the camera.
         visible_pixels: (K,) int32.
         bbox_2d: (K, 4) int32 mask bounding boxes (u_min, v_min, u_max, v_max).
+        rgb: (H, W, 3) uint8 sRGB colour image on the depth's pixel grid, or None (colour off).
+        point_rgb: (K, N0, 3) uint8 colour of each point's pixel, or None (colour off).
     """
 
     depth: np.ndarray
@@ -48,6 +50,12 @@ class ViewObservation:
     normals: np.ndarray
     visible_pixels: np.ndarray
     bbox_2d: np.ndarray
+    rgb: np.ndarray | None = None
+    point_rgb: np.ndarray | None = None
+
+
+#: ViewObservation fields a dataset holds only when its recipe enables colour.
+OPTIONAL_VIEW_KEYS = ("rgb", "point_rgb")
 
 
 @dataclasses.dataclass
@@ -107,7 +115,8 @@ class ObservationReader:
         views = []
         for v in range(int(data["num_views"])):
             p = f"view_{v}/"
-            views.append(ViewObservation(**{f.name: data[p + f.name] for f in dataclasses.fields(ViewObservation)}))
+            views.append(ViewObservation(**{f.name: data[p + f.name] for f in dataclasses.fields(ViewObservation)
+                                            if f.name not in OPTIONAL_VIEW_KEYS or p + f.name in data}))
         return SceneObservation(index, views)
 
     def prior(self, category: str) -> np.ndarray:

@@ -8,7 +8,10 @@ A checking tool, so unlike a trainer it reads the ground truth. It checks
   both checksums match) observations and ground truth agreeing: the same number of views, the
   instances each view observes equal to the ones ground truth marks observed, with the same
   categories, per-instance arrays of matching lengths, the scene's recorded object and
-  observation counts, and an asset file for every instance;
+  observation counts, and an asset file for every instance; colour (``view_{v}/rgb`` uint8
+  (H, W, 3) on the depth's grid, ``view_{v}/point_rgb`` uint8 (K, N0, 3) like the points) present
+  exactly when the recipe enables it, with those shapes, and each point's colour equal to the
+  ``rgb`` pixel it was drawn from;
 - that no scene file lies outside the manifest and no partial (``.tmp-*``) file is left;
 - the priors: one per category of the recipe, (prior_points, 3) float32, finite.
 
@@ -98,13 +101,52 @@ def _load(path: Path, keys: list[str], problems: list[Problem]) -> dict[str, np.
         return None
 
 
+_COLOUR_KEYS = ("rgb", "point_rgb")
+
+
+def colour_problems(obs_path: Path, v: int, data, colour: bool | None) -> list[Problem]:
+    """The colour members of view ``v`` of an observation file (``data``: an open npz or a dict).
+
+    ``colour``: whether the recipe enables colour (None: not known, presence is not checked).
+    """
+    p = f"view_{v}/"
+    present = [k for k in _COLOUR_KEYS if p + k in data]
+    if colour is not None and bool(present) != colour:
+        say = "has" if present else "lacks"
+        return [Problem(obs_path, f"{say} {p}rgb/point_rgb, but the recipe's appearance.enabled is {str(colour).lower()}")]
+    if not present:
+        return []
+    if len(present) == 1:
+        return [Problem(obs_path, f"has {p}{present[0]} without {p}{({*_COLOUR_KEYS} - {present[0]}).pop()}")]
+    rgb, point_rgb, depth, points = data[p + "rgb"], data[p + "point_rgb"], data[p + "depth"], data[p + "points"]
+    if rgb.dtype != np.uint8 or rgb.shape != depth.shape + (3,):
+        return [Problem(obs_path, f"{p}rgb is {rgb.dtype} {rgb.shape}; expected uint8 {depth.shape + (3,)} (the depth's grid)")]
+    if point_rgb.dtype != np.uint8 or point_rgb.shape != points.shape:
+        return [Problem(obs_path, f"{p}point_rgb is {point_rgb.dtype} {point_rgb.shape}; expected uint8 {points.shape} "
+                                  f"(one colour per point)")]
+    if len(points):  # each point's colour is its pixel's: project the points back onto the image
+        K = data[p + "intrinsics"].astype(np.float64)
+        xyz = points.reshape(-1, 3).astype(np.float64)
+        z = np.where(xyz[:, 2] > 0, xyz[:, 2], np.nan)
+        u = np.rint(K[0, 0] * xyz[:, 0] / z + K[0, 2])
+        v_ = np.rint(K[1, 1] * xyz[:, 1] / z + K[1, 2])
+        ok = np.isfinite(u) & np.isfinite(v_) & (u >= 0) & (v_ >= 0) & (u < rgb.shape[1]) & (v_ < rgb.shape[0])
+        pixel = rgb[v_[ok].astype(int), u[ok].astype(int)]
+        wrong = int(np.count_nonzero((pixel != point_rgb.reshape(-1, 3)[ok]).any(1))) + int(np.count_nonzero(~ok))
+        if wrong:
+            return [Problem(obs_path, f"{p}point_rgb: {wrong} of {len(xyz)} point colours differ from the {p}rgb "
+                                      f"pixel of their point")]
+    return []
+
+
 def scene_consistency_problems(root: Path, index: int, entry: dict | None, views: int | None,
-                               asset_seen: dict[str, bool]) -> list[Problem]:
+                               asset_seen: dict[str, bool], colour: bool | None = None) -> list[Problem]:
     """Observations against ground truth for one scene (see the module docstring).
 
     ``entry``: the scene's manifest record (its counts are checked when present); ``views``: the
     recipe's views per scene (None: not checked); ``asset_seen``: asset id -> file present, shared
-    across scenes so each asset file is looked at once.
+    across scenes so each asset file is looked at once; ``colour``: the recipe's
+    ``appearance.enabled`` (None: colour members checked only when present).
     """
     problems: list[Problem] = []
     obs_path, gt_path = layout.observation_path(root, index), layout.ground_truth_path(root, index)
@@ -150,6 +192,8 @@ def scene_consistency_problems(root: Path, index: int, entry: dict | None, views
                 + (f" (only in the observations: {only_obs})" if only_obs else "")
                 + (f" (only in the ground truth: {only_gt})" if only_gt else ""),
             ))
+        with np.load(obs_path, allow_pickle=False) as data:
+            problems.extend(colour_problems(obs_path, v, data, colour))
         for i, c in zip(o[p + "instance_ids"], o[p + "categories"]):
             if int(i) in gt_category and gt_category[int(i)] != str(c):
                 problems.append(Problem(obs_path, f"view {v}: instance {int(i)} is a {c}, ground truth says {gt_category[int(i)]}"))
@@ -206,6 +250,7 @@ def verify_dataset(root: str | Path, progress: bool = False) -> VerifyReport:
         categories = list(recipe["objects"]["categories"])
         views = int(recipe["camera"]["views"])
         prior_points = int(recipe["observation"]["prior_points"])
+        colour = bool(recipe.get("appearance", {}).get("enabled", False))  # recipes before colour: off
         num_scenes = int(manifest["num_scenes"])
         scenes: dict = manifest["scenes"]
     except (KeyError, TypeError, ValueError) as exc:
@@ -232,7 +277,7 @@ def verify_dataset(root: str | Path, progress: bool = False) -> VerifyReport:
         file_problems = scene_file_problems(root, index, entry)
         problems.extend(file_problems)
         if not file_problems:  # a bad file is named once; compare contents only of intact files
-            problems.extend(scene_consistency_problems(root, index, entry, views, asset_seen))
+            problems.extend(scene_consistency_problems(root, index, entry, views, asset_seen, colour))
         report.scenes_checked += 1
 
     if manifest["format_version"] == FORMAT_VERSION:
