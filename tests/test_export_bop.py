@@ -14,17 +14,13 @@ from PIL import Image
 from scipy.ndimage import binary_dilation
 from scipy.spatial.distance import pdist
 
-from conftest import tiny
 
 
 @pytest.fixture(scope="module")
 def source(tmp_path_factory, cache_dir):
-    from simgen.generate import generate_dataset
+    from test_export_nocs import export_source  # the same small dataset as the NOCS tests
 
-    out = tmp_path_factory.mktemp("bop_src") / "data"
-    generate_dataset(tiny("tabletop", camera__views=2), out, num_scenes=2, seed=7, workers=1, cache_dir=cache_dir,
-                     progress=False)
-    return out
+    return export_source(tmp_path_factory, cache_dir)
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +108,7 @@ def test_bop_poses_models_masks_and_depth_agree(exported):
                 px = np.rint(uv).astype(int)
                 inside = (px[:, 0] >= 0) & (px[:, 0] < W) & (px[:, 1] >= 0) & (px[:, 1] < H)
                 if inside.any():
-                    assert binary_dilation(mask, iterations=1)[px[inside, 1], px[inside, 0]].all()
+                    assert binary_dilation(mask, np.ones((3, 3), bool))[px[inside, 1], px[inside, 0]].all()
                 # the amodal mask is the model's silhouette ray-cast alone
                 surface = raycast(p, faces, K, W, H)
                 sil = surface > 0

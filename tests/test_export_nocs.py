@@ -20,14 +20,24 @@ from conftest import tiny
 SYNSET = ["BG", "bottle", "bowl", "camera", "can", "laptop", "mug"]
 
 
+_SOURCE: dict = {}
+
+
+def export_source(tmp_path_factory, cache_dir):
+    """One small dataset for the NOCS and BOP export tests of a session (2 scenes x 2 views)."""
+    if "path" not in _SOURCE:
+        from simgen.generate import generate_dataset
+
+        out = tmp_path_factory.mktemp("export_src") / "data"
+        generate_dataset(tiny("tabletop", camera__views=2), out, num_scenes=2, seed=5, workers=1,
+                         cache_dir=cache_dir, progress=False)
+        _SOURCE["path"] = out
+    return _SOURCE["path"]
+
+
 @pytest.fixture(scope="module")
 def source(tmp_path_factory, cache_dir):
-    from simgen.generate import generate_dataset
-
-    out = tmp_path_factory.mktemp("nocs_src") / "data"
-    generate_dataset(tiny("tabletop", camera__views=2), out, num_scenes=2, seed=5, workers=1, cache_dir=cache_dir,
-                     progress=False)
-    return out
+    return export_source(tmp_path_factory, cache_dir)
 
 
 @pytest.fixture(scope="module")
