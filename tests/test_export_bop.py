@@ -28,7 +28,7 @@ def exported(source, tmp_path_factory):
     from simgen.cli import main
 
     out = tmp_path_factory.mktemp("bop_out") / "bop"
-    assert main(["export", "--format", "bop", str(source), str(out), "--no-color"]) == 0
+    assert main(["export", "--format", "bop", str(source), str(out)]) == 0
     return out
 
 
@@ -147,7 +147,7 @@ def test_bop_matches_the_native_dataset(exported, source):
     from simgen.dataset.npz import read_npz
 
     side = load_json(exported / "simgen_export.json")
-    assert side["format"] == "bop" and side["color"] is False and side["depth_unit_mm"] == 0.1
+    assert side["format"] == "bop" and side["color"] is True and side["depth_unit_mm"] == 0.1
     truth = GroundTruthReader(source)
     models_info = load_json(exported / "models" / "models_info.json")
     assert set(side["obj_ids"]) == set(models_info)
@@ -171,6 +171,7 @@ def test_bop_matches_the_native_dataset(exported, source):
         v = f"view_{f['view']}/"
         cam = load_json(scene_dir / "scene_camera.json")[im]
         np.testing.assert_allclose(np.array(cam["cam_K"]).reshape(3, 3), obs[v + "intrinsics"], atol=1e-4)
+        np.testing.assert_array_equal(np.array(Image.open(scene_dir / "rgb" / f"{f['im_id']:06d}.png")), obs[v + "rgb"])
         depth = np.array(Image.open(scene_dir / "depth" / f"{f['im_id']:06d}.png"))
         np.testing.assert_allclose(depth * cam["depth_scale"], obs[v + "depth"] * 1000, atol=cam["depth_scale"] / 2 + 1e-3)
         # world: the camera pose from cam_R_w2c / cam_t_w2c (mm) is the dataset's camera_to_world
@@ -202,6 +203,8 @@ def test_bop_matches_the_native_dataset(exported, source):
 def test_bop_cli_errors(source, tmp_path):
     from simgen.cli import main
 
-    assert main(["export", "--format", "bop", str(source), str(tmp_path / "o")]) == 2  # no colour, no --no-color
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "x").write_text("")
+    assert main(["export", "--format", "bop", str(source), str(tmp_path / "o")]) == 2  # OUT not empty
     assert main(["export", "--format", "bop", str(tmp_path / "nothing"), str(tmp_path / "p"), "--no-color"]) == 2
     assert main(["export", "--format", "bop", str(source), str(tmp_path / "q"), "--no-color", "--depth-scale", "0"]) == 2

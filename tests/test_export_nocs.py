@@ -24,12 +24,12 @@ _SOURCE: dict = {}
 
 
 def export_source(tmp_path_factory, cache_dir):
-    """One small dataset for the NOCS and BOP export tests of a session (2 scenes x 2 views)."""
+    """One small dataset for the NOCS and BOP export tests of a session (2 scenes x 2 views, colour on)."""
     if "path" not in _SOURCE:
         from simgen.generate import generate_dataset
 
         out = tmp_path_factory.mktemp("export_src") / "data"
-        generate_dataset(tiny("tabletop", camera__views=2), out, num_scenes=2, seed=5, workers=1,
+        generate_dataset(tiny("tabletop", camera__views=2, appearance__enabled=True), out, num_scenes=2, seed=5, workers=1,
                          cache_dir=cache_dir, progress=False)
         _SOURCE["path"] = out
     return _SOURCE["path"]
@@ -45,8 +45,8 @@ def exported(source, tmp_path_factory):
     from simgen.dataset.export_nocs import export_nocs
 
     out = tmp_path_factory.mktemp("nocs_out") / "nocs"
-    summary = export_nocs(source, out, no_color=True, progress=False)
-    assert summary.frames == 4
+    summary = export_nocs(source, out, progress=False)
+    assert summary.frames == 4 and summary.color
     return out
 
 
@@ -162,7 +162,7 @@ def test_nocs_ground_truth_matches_the_native_dataset(exported, source):
 
     truth = GroundTruthReader(source)
     side, fr = frames(exported)
-    assert side["format"] == "nocs" and side["depth_unit_mm"] == 1.0 and side["color"] is False
+    assert side["format"] == "nocs" and side["depth_unit_mm"] == 1.0 and side["color"] is True
     assert side["seed"] == 5 and side["points_per_instance"] == 256 and side["min_visible_pixels"] == 40
     assert sorted((f["scene"], f["view"]) for f in fr) == [(0, 0), (0, 1), (1, 0), (1, 1)]
     for f in fr:
@@ -175,7 +175,7 @@ def test_nocs_ground_truth_matches_the_native_dataset(exported, source):
         np.testing.assert_allclose(read_depth(f"{stem}_depth.png") / 1000.0, obs[v + "depth"], atol=0.0005 + 1e-6)
         mask = read_mask(f"{stem}_mask.png")
         np.testing.assert_array_equal(np.where(mask == 255, 0, mask), obs[v + "instance_mask"])
-        assert not (exported / f"{f['path']}_color.png").exists()
+        np.testing.assert_array_equal(np.array(Image.open(f"{stem}_color.png")), obs[v + "rgb"])  # RGB, as cv2 ::-1
         insts = {t.instance_id: t for t in truth.view(f["scene"], f["view"])}
         meta = read_meta(f"{stem}_meta.txt")
         assert [i for i, _, _ in meta] == sorted(insts)  # every placed instance, ids 1..M
@@ -211,42 +211,27 @@ def test_nocs_export_refuses_what_it_cannot_do(source, tmp_path):
     from simgen.cli import main
     from simgen.dataset.export_common import ExportError
     from simgen.dataset.export_nocs import export_nocs
+    from simgen.dataset.npz import read_npz, write_npz
 
-    with pytest.raises(ExportError, match="--no-color"):  # no colour in the dataset: say which setting
-        export_nocs(source, tmp_path / "a", progress=False)
+    # a dataset without colour: stop and name the recipe setting, or leave colour out with --no-color
+    grey = tmp_path / "grey"
+    shutil.copytree(source, grey)
+    for path in (grey / "observations").glob("*.npz"):
+        write_npz(path, {k: a for k, a in read_npz(path).items() if not k.endswith("rgb")})
+    with pytest.raises(ExportError, match="appearance.enabled.*--no-color"):
+        export_nocs(grey, tmp_path / "a", progress=False)
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").iterdir())
+    summary = export_nocs(grey, tmp_path / "a", no_color=True, progress=False)
+    assert not summary.color and summary.frames == 4
+    assert not list((tmp_path / "a").rglob("*_color.png")) and list((tmp_path / "a").rglob("*_coord.png"))
+    assert json.loads((tmp_path / "a" / "simgen_export.json").read_text())["color"] is False
+
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "x.txt").write_text("keep me")
     with pytest.raises(ExportError, match="not empty"):
-        export_nocs(source, busy, no_color=True, progress=False)
+        export_nocs(source, busy, progress=False)
     assert (busy / "x.txt").read_text() == "keep me" and len(list(busy.iterdir())) == 1
-    assert main(["export", "--format", "nocs", str(source), str(busy), "--no-color"]) == 2
+    assert main(["export", "--format", "nocs", str(source), str(busy)]) == 2
     with pytest.raises(ExportError, match="split"):
-        export_nocs(source, tmp_path / "b", split="val", no_color=True)
-
-
-def test_nocs_export_writes_the_colour_image(source, tmp_path):
-    """With view_{v}/rgb in the observations, _color.png is that image (RGB, as cv2 reads it back)."""
-    from simgen.dataset.export_nocs import export_nocs
-    from simgen.dataset.npz import read_npz, write_npz
-
-    copy = tmp_path / "coloured"
-    shutil.copytree(source, copy, ignore=shutil.ignore_patterns("scene_000001.npz"))  # one scene is enough
-    manifest = json.loads((copy / "manifest.json").read_text())
-    manifest["num_scenes"] = 1
-    (copy / "manifest.json").write_text(json.dumps(manifest))
-    path = copy / "observations" / "scene_000000.npz"
-    obs = read_npz(path)
-    if "view_0/rgb" not in obs:  # a synthetic colour image where the dataset has none
-        rng = np.random.default_rng(0)
-        for v in range(int(obs["num_views"])):
-            obs[f"view_{v}/rgb"] = rng.integers(0, 256, obs[f"view_{v}/depth"].shape + (3,), dtype=np.uint8)
-        write_npz(path, obs)
-    out = tmp_path / "out"
-    summary = export_nocs(copy, out, progress=False)
-    assert summary.color and summary.frames == 2
-    for v in range(2):
-        img = np.array(Image.open(out / f"real/test/scene_0/{v:04d}_color.png"))
-        np.testing.assert_array_equal(img, obs[f"view_{v}/rgb"])
-    assert json.loads((out / "simgen_export.json").read_text())["color"] is True
+        export_nocs(source, tmp_path / "b", split="val")

@@ -182,7 +182,7 @@ class SourceDataset:
             raw = None
             for v, obs in enumerate(scene.views):
                 rgb = getattr(obs, "rgb", None)
-                if rgb is None:  # readers that predate the colour keys: take the member itself
+                if not hasattr(obs, "rgb"):  # a reader that predates the colour keys: take the member itself
                     raw = raw if raw is not None else read_npz(layout.observation_path(self.root, i))
                     rgb = raw.get(f"view_{v}/rgb")
                 yield Frame(i, v, obs, None if rgb is None else np.asarray(rgb, dtype=np.uint8), self.truth.view(i, v))
@@ -224,8 +224,8 @@ def check_color(src: SourceDataset, no_color: bool) -> bool:
         return False
     if not src.has_color():
         raise ExportError(
-            f"{src.root}: the observations have no colour (view_{{v}}/rgb); generate with colour enabled in the "
-            f"recipe (its colour section, see `simgen recipe show`), or export depth only with --no-color"
+            f"{src.root}: the observations have no colour (view_{{v}}/rgb): the recipe's appearance.enabled is off. "
+            f"Generate with `appearance: {{enabled: true}}` in the recipe, or export without colour files with --no-color"
         )
     return True
 
