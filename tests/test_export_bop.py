@@ -181,6 +181,7 @@ def test_bop_matches_the_native_dataset(exported, source):
         np.testing.assert_allclose(np.linalg.inv(w2c), obs[v + "camera_to_world"], atol=1e-4)
         insts = truth.view(f["scene"], f["view"])
         gts = load_json(scene_dir / "scene_gt.json")[im]
+        infos = load_json(scene_dir / "scene_gt_info.json")[im]
         assert len(gts) == len(insts) == len(f["instance_ids"])
         for gt_id, (gt, inst) in enumerate(zip(gts, insts)):
             assert side["obj_ids"][str(gt["obj_id"])] == inst.asset_id and f["instance_ids"][gt_id] == inst.instance_id
@@ -195,6 +196,11 @@ def test_bop_matches_the_native_dataset(exported, source):
             assert abs(world[2].min()) < 0.01
             visib = read_mask(scene_dir / "mask_visib" / f"{f['im_id']:06d}_{gt_id:06d}.png")
             np.testing.assert_array_equal(visib, obs[v + "instance_mask"] == inst.instance_id)
+            info = infos[gt_id]
+            assert info["px_count_visib"] == inst.visible_pixels  # ground truth: the clean visible mask
+            assert 0 <= info["visib_fract"] <= 1
+            assert gt["handle_visible"] == inst.handle_visible
+            assert f["instance_obj_ids"][gt_id] == gt["obj_id"] and f["instance_categories"][gt_id] == inst.category
     targets = load_json(exported / "test_targets_bop19.json")
     assert targets and {"im_id", "inst_count", "obj_id", "scene_id"} == set(targets[0])
     assert (exported / "priors" / "can.npy").is_file()

@@ -147,13 +147,18 @@ def _export(src: SourceDataset, out: Path, split: str, color: bool, depth_scale:
                 visib = frame.obs.instance_mask == inst.instance_id
                 write_png(d / "mask" / f"{im}_{gt_id:06d}.png", (a.mask * 255).astype(np.uint8))
                 write_png(d / "mask_visib" / f"{im}_{gt_id:06d}.png", (visib * 255).astype(np.uint8))
-                px_visib = int(np.count_nonzero(visib))
+                # the visible statistics are ground truth: of the clean visible mask (mask_visib/ holds the
+                # observed one, which differs only when the recipe adds mask noise)
+                clean = frame.clean_mask == inst.instance_id
+                px_visib = int(np.count_nonzero(clean))
                 gts.append({"cam_R_m2c": _flat(inst.rotation), "cam_t_m2c": _flat(inst.translation, 1000.0),
-                            "obj_id": obj_ids[inst.asset_id]})
+                            "obj_id": obj_ids[inst.asset_id],
+                            # not BOP (its symmetries are per model): a mug is symmetric when this is false
+                            "handle_visible": bool(inst.handle_visible)})
                 infos.append({
                     # as bop_toolkit's calc_gt_info.py: boxes (x, y, w, h), -1 when nothing is visible
                     "bbox_obj": list(a.bbox) if px_visib > 0 else [-1, -1, -1, -1],
-                    "bbox_visib": _bbox(visib),
+                    "bbox_visib": _bbox(clean),
                     "px_count_all": a.pixel_count,
                     "px_count_valid": int(np.count_nonzero(a.mask & (depth > 0))),
                     "px_count_visib": px_visib,
@@ -175,6 +180,8 @@ def _export(src: SourceDataset, out: Path, split: str, color: bool, depth_scale:
                 "scene": frame.scene, "view": frame.view, "path": f"{split}/{frame.scene:06d}", "im_id": frame.view,
                 "intrinsics": K.tolist(), "camera_to_world": frame.obs.camera_to_world.astype(float).tolist(),
                 "instance_ids": [t.instance_id for t in frame.truth],  # gt_id k is instance_ids[k]
+                "instance_obj_ids": [obj_ids[t.asset_id] for t in frame.truth],
+                "instance_categories": [t.category for t in frame.truth],
             })
             frames += 1
             bar.update()

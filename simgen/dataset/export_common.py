@@ -128,6 +128,7 @@ class Frame:
         obs: the view's observation (depth metres, instance_mask, intrinsics, camera_to_world).
         rgb: (H, W, 3) uint8 sRGB, or None when the dataset has no colour.
         truth: every placed instance of the scene in this view, in instance-id order.
+        clean_mask: (H, W) int32 ground-truth visible instance ids (no mask noise), 0 = none.
     """
 
     scene: int
@@ -135,6 +136,7 @@ class Frame:
     obs: ViewObservation
     rgb: np.ndarray | None
     truth: list[InstanceGroundTruth]
+    clean_mask: np.ndarray
 
 
 class SourceDataset:
@@ -185,7 +187,9 @@ class SourceDataset:
                 if not hasattr(obs, "rgb"):  # a reader that predates the colour keys: take the member itself
                     raw = raw if raw is not None else read_npz(layout.observation_path(self.root, i))
                     rgb = raw.get(f"view_{v}/rgb")
-                yield Frame(i, v, obs, None if rgb is None else np.asarray(rgb, dtype=np.uint8), self.truth.view(i, v))
+                clean = self.truth.scene_arrays(i)[f"view_{v}/instance_mask_clean"]
+                yield Frame(i, v, obs, None if rgb is None else np.asarray(rgb, dtype=np.uint8), self.truth.view(i, v),
+                            clean)
 
     def copy_priors(self, out: Path) -> list[str]:
         """Copy ``priors/<category>.npy`` into ``out/priors``; returns the categories copied."""
