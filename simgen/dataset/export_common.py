@@ -348,35 +348,24 @@ class TruthRenderer:
         T[:3, 3] = inst.translation
         return T
 
-    def coord_map(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
-        """The NOCS map of the visible ground-truth surface and the instance id seen at each pixel.
-
-        Returns:
-            coord: (H, W, 3) uint8 in NOCS's file encoding (see ``nocs_vertex_colours``), 0 off objects.
-            ids: (H, W) int32 instance id of the surface drawn (0 = table, floor or nothing).
-        """
+    def coord_map(self, frame: Frame) -> np.ndarray:
+        """(H, W, 3) uint8 NOCS map of the visible ground-truth surface, in NOCS's file encoding
+        (see ``nocs_vertex_colours``); black where the table, the floor or nothing is seen."""
         pr = self._pyrender
         K = frame.obs.intrinsics
         world_to_cam = np.linalg.inv(frame.obs.camera_to_world.astype(np.float64))
         scene = pr.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0, 0, 0])
-        nodes = {}
-        for mesh in self._static:  # occluders only: drawn black
-            nodes[scene.add(mesh, pose=world_to_cam)] = 0
-        for inst in frame.truth:
-            nodes[scene.add(self._mesh(inst.asset_id, True), pose=self._pose(inst))] = inst.instance_id
+        nodes = [scene.add(mesh, pose=world_to_cam) for mesh in self._static]  # occluders, drawn black
+        nodes += [scene.add(self._mesh(inst.asset_id, True), pose=self._pose(inst)) for inst in frame.truth]
         cam, pose = self._camera(K)
         scene.add(cam, pose=pose)
         self._offscreen.viewport_width, self._offscreen.viewport_height = self.src.width, self.src.height
         # FLAT | SEG: the flat (unlit vertex colour) shader, without multisampling, only mapped nodes
         coord, _ = self._offscreen.render(scene, flags=pr.RenderFlags.FLAT | pr.RenderFlags.SEG,
                                           seg_node_map={n: (0, 0, 0) for n in nodes})
-        seg, _ = self._offscreen.render(scene, flags=pr.RenderFlags.SEG,
-                                        seg_node_map={n: (i, 0, 0) for n, i in nodes.items()})
-        ids = seg[..., 0].astype(np.int32)
-        coord = np.where((ids > 0)[..., None], coord, 0).astype(np.uint8)
-        if (ids > 0).any() and not coord.any():
+        if not coord.any() and any(t.visible_pixels > 0 for t in frame.truth):
             raise RuntimeError("the flat pass drew no vertex colours (pyrender's FLAT | SEG shader state changed?)")
-        return coord, ids
+        return np.ascontiguousarray(coord, dtype=np.uint8)
 
     def amodal_masks(self, frame: Frame) -> dict[int, AmodalMask]:
         """Each instance of the frame rendered alone, by instance id."""

@@ -129,7 +129,7 @@ def _export(src: SourceDataset, out: Path, split: str, color: bool, progress: bo
                 raise ExportError(f"{where}: {len(ids)} instances; NOCS masks hold ids below {BACKGROUND_ID}")
             mask = frame.obs.instance_mask
             mask_png = np.where(mask > 0, mask, BACKGROUND_ID).astype(np.uint8)
-            coord, _ = renderer.coord_map(frame)
+            coord = renderer.coord_map(frame)
 
             if color:
                 if frame.rgb is None:
