@@ -214,3 +214,27 @@ def test_bop_cli_errors(source, tmp_path):
     assert main(["export", "--format", "bop", str(source), str(tmp_path / "o")]) == 2  # OUT not empty
     assert main(["export", "--format", "bop", str(tmp_path / "nothing"), str(tmp_path / "p"), "--no-color"]) == 2
     assert main(["export", "--format", "bop", str(source), str(tmp_path / "q"), "--no-color", "--depth-scale", "0"]) == 2
+
+
+def test_amodal_counts_include_what_falls_outside_the_image(source):
+    """BOP's px_count_all and bbox_obj count the whole silhouette, the truncated part too:
+    moving the principal point so that objects leave the image keeps the counts and shifts the box."""
+    import dataclasses
+
+    from simgen.dataset.export_common import SourceDataset, TruthRenderer
+
+    src = SourceDataset(source)
+    frame = next(src.frames())
+    with TruthRenderer(src) as renderer:
+        full = renderer.amodal_masks(frame)
+        K = frame.obs.intrinsics.copy()
+        K[0, 2] += src.width / 2  # everything moves half an image to the right
+        shifted = renderer.amodal_masks(dataclasses.replace(frame, obs=dataclasses.replace(frame.obs, intrinsics=K)))
+    cut = 0
+    for i, a in full.items():
+        b = shifted[i]
+        assert a.pixel_count >= a.mask.sum() > 0
+        assert abs(b.pixel_count - a.pixel_count) <= 0.01 * a.pixel_count + 2
+        assert abs(b.bbox[0] - (a.bbox[0] + src.width // 2)) <= 1 and abs(b.bbox[2] - a.bbox[2]) <= 1
+        cut += b.mask.sum() < b.pixel_count and a.mask.sum() == a.pixel_count
+    assert cut >= 1  # at least one whole object now reaches outside the image
