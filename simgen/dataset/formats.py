@@ -41,7 +41,8 @@ def _is_bop(folder: Path) -> bool:
 
 
 def detect_format(root: str | Path) -> str:
-    """'native', 'nocs' or 'bop' from what the folder (or its one split subfolder) holds.
+    """'native', 'nocs' or 'bop' from what the folder (or a split folder up to two levels
+    below it) holds.
 
     Raises ``FileNotFoundError`` for a missing folder and ``ValueError`` naming what was looked for
     when no layout (or more than one) matches.
@@ -51,22 +52,24 @@ def detect_format(root: str | Path) -> str:
         raise FileNotFoundError(f"{root}: no such dataset folder")
     if _is_native(root):
         return "native"
-    found = set()
-    for folder in [root, *sorted(d for d in root.iterdir() if d.is_dir())]:
-        if _is_nocs(folder):
-            found.add("nocs")
-        if _is_bop(folder):
-            found.add("bop")
-        if folder == root and found:
+    found, level = set(), [root]
+    for _ in range(3):  # the folder, then up to two levels of split folders (NOCS real/test, BOP test)
+        for folder in level:
+            if _is_nocs(folder):
+                found.add("nocs")
+            if _is_bop(folder):
+                found.add("bop")
+        if found:
             break
+        level = sorted(d for folder in level for d in folder.iterdir() if d.is_dir())
     if len(found) == 1:
         return found.pop()
     if found:
         raise ValueError(f"{root}: holds both NOCS and BOP layouts; give --format nocs or --format bop")
     raise ValueError(
         f"{root}: no known dataset layout: native needs {layout.MANIFEST} + {layout.OBSERVATIONS}/, NOCS "
-        "scene_<n>/NNNN_depth.png + NNNN_meta.txt, BOP NNNNNN/scene_camera.json (in the folder or one split "
-        "subfolder)")
+        "scene_<n>/NNNN_depth.png + NNNN_meta.txt, BOP NNNNNN/scene_camera.json (in the folder or up to two "
+        "levels below)")
 
 
 def resolve_format(root: str | Path, fmt: str | None) -> str:

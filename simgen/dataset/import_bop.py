@@ -12,30 +12,30 @@ Layout read (thodan/bop_toolkit ``docs/bop_datasets_format.md``, ``bop_toolkit_l
                                                         visible mask of annotation k of the image (> 0)
     ROOT[/SPLIT]/<scene:06d>/rgb/<im:06d>.png|.jpg      optional colour
 
-Which object (and so which category) annotation k of an image is: BOP records it only beside the
-pose, in ``scene_gt.json``. This reader takes it from the export's sidecar (``simgen_export.json``:
-per frame the instance id and category of each annotation) and never opens ``scene_gt.json`` when
-the sidecar has it. For a BOP dataset without a sidecar it reads the ``obj_id`` of each annotation
-from ``scene_gt.json`` and nothing else (``read_annotation_objects`` drops every other key while
-parsing), and takes the categories of the object ids from the sidecar's ``categories_by_obj_id``;
-the poses stay unread on this side. Instance id = annotation index + 1 unless the sidecar says.
+Which object annotation k of an image shows: the sidecar frame's ``instance_obj_ids`` when it has
+them (then ``scene_gt.json`` is never opened here). A BOP dataset records it only beside the pose,
+in ``scene_gt.json``: without the sidecar list this reader reads the ``obj_id`` of each annotation
+from it and nothing else (``read_annotation_objects`` drops every other key while parsing, so the
+poses stay unread on this side). BOP objects have no category: it comes from the sidecar's ``obj_categories`` (obj_id ->
+category; write one for a BOP dataset of your own), and the instance id of annotation k from the
+sidecar frame's ``instance_ids`` (else k + 1). Extrinsics: ``cam_R_w2c``/``cam_t_w2c``, else the
+sidecar's, else estimated from the table plane.
 """
 
 from __future__ import annotations
 
 import json
 import re
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from simgen.dataset.import_common import (
     FrameRef,
-    ImportedDatasetWarning,
     ImportedObservations,
     estimate_camera_to_world,
     find_sidecar,
+    find_split as common_find_split,
     frames_from_sidecar,
     frames_without_sidecar,
     read_png,
@@ -93,23 +93,14 @@ def read_annotation_objects(path: Path) -> dict[int, list[int]]:
     return {int(k): [a["obj_id"] for a in v] for k, v in data.items()}
 
 
+def holds_scenes(folder: Path) -> bool:
+    """Whether ``folder`` holds BOP scene folders (``NNNNNN/scene_camera.json``)."""
+    return any(_SCENE_DIR.match(d.name) and (d / SCENE_CAMERA).is_file() for d in folder.iterdir() if d.is_dir())
+
+
 def find_split(root: Path) -> Path:
-    """The folder holding the scene folders ``NNNNNN/scene_camera.json``: ``root`` or its one subfolder."""
-    root = Path(root)
-
-    def holds_scenes(folder: Path) -> bool:
-        return any(_SCENE_DIR.match(d.name) and (d / SCENE_CAMERA).is_file() for d in folder.iterdir() if d.is_dir())
-
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root}: no such folder")
-    if holds_scenes(root):
-        return root
-    splits = sorted(d for d in root.iterdir() if d.is_dir() and holds_scenes(d))
-    if len(splits) == 1:
-        return splits[0]
-    if not splits:
-        raise FileNotFoundError(f"{root}: no BOP scene folders (NNNNNN/{SCENE_CAMERA}) in it or in its subfolders")
-    raise ValueError(f"{root}: holds several BOP splits ({', '.join(d.name for d in splits)}); give one of them")
+    """The folder holding the scene folders: ``root`` or its one descendant that does (e.g. ``test``)."""
+    return common_find_split(root, holds_scenes, "BOP", f"NNNNNN/{SCENE_CAMERA}")
 
 
 def _default_scene_view(key: str) -> tuple[int, int]:
@@ -118,18 +109,13 @@ def _default_scene_view(key: str) -> tuple[int, int]:
 
 
 def _sidecar_key(entry: dict) -> str:
-    """The frame key "<scene:06d>/<im:06d>" of a sidecar entry (explicit BOP ids, else scene/view)."""
-    scene = entry.get("bop_scene", entry.get("scene_id", entry["scene"]))
-    image = entry.get("bop_image", entry.get("im_id", entry.get("image_id", entry["view"])))
-    return f"{int(scene):06d}/{int(image):06d}"
-
-
-def _frame_labels(entry: dict) -> list[tuple[int, str]] | None:
-    """(instance id, category) of each annotation of a sidecar frame entry, or None."""
-    anns = entry.get("annotations", entry.get("instances"))
-    if anns is None:
-        return None
-    return [(int(a["instance_id"]), str(a["category"])) for a in anns]
+    """The frame key "<scene:06d>/<im:06d>" of a sidecar entry: the scene folder from its ``path``
+    (else ``scene_id`` / ``scene``), the image from ``im_id`` (else ``view``)."""
+    path = entry.get("path")
+    folder = next((p for p in reversed(Path(path).parts) if _SCENE_DIR.match(p)), None) if isinstance(path, str) else None
+    scene = int(folder) if folder is not None else int(entry.get("scene_id", entry["scene"]))
+    image = entry.get("im_id", entry.get("image_id", entry["view"]))
+    return f"{scene:06d}/{int(image):06d}"
 
 
 class BopObservationReader(ImportedObservations):
@@ -156,21 +142,26 @@ class BopObservationReader(ImportedObservations):
         sidecar_path = find_sidecar(self.split)
         sidecar = None if sidecar_path is None else read_sidecar(sidecar_path, _sidecar_key)
         frames = frames_without_sidecar(keys) if sidecar is None else frames_from_sidecar(keys, sidecar, _default_scene_view)
-        self._labels: dict[str, list[tuple[int, str]]] = {}
+        self._instance_ids: dict[str, list[int]] = {}  # frame key -> instance id of each annotation
+        self._frame_objects: dict[str, list[int]] = {}  # frame key -> obj_id of each annotation (sidecar)
+        self._handles: dict[str, dict[int, bool]] = {}  # frame key -> instance id -> mug handle seen (sidecar)
         self._obj_categories: dict[int, str] = {}
         if sidecar is not None:
             entries = sidecar.raw.get("frames", [])
             if isinstance(entries, dict):
                 entries = [{"frame": k, **v} for k, v in entries.items()]
             for entry in entries:
-                labels = _frame_labels(entry)
-                if labels is not None:
-                    self._labels[_sidecar_key(entry)] = labels
-            by_obj = sidecar.raw.get("categories_by_obj_id") or {}
+                key = _sidecar_key(entry)
+                if entry.get("instance_ids") is not None:
+                    self._instance_ids[key] = [int(i) for i in entry["instance_ids"]]
+                if entry.get("handle_visible") is not None and entry.get("instance_ids") is not None:
+                    self._handles[key] = {int(i): bool(h) for i, h in zip(entry["instance_ids"], entry["handle_visible"])}
+                if entry.get("instance_obj_ids") is not None:
+                    self._frame_objects[key] = [int(o) for o in entry["instance_obj_ids"]]
+            by_obj = sidecar.raw.get("obj_categories") or sidecar.raw.get("categories_by_obj_id") or {}
             self._obj_categories = {int(k): str(v) for k, v in by_obj.items()}
         self._annotation_objects: dict[str, dict[int, list[int]]] = {}
-        categories = (sidecar and sidecar.categories) or tuple(sorted(
-            {c for labels in self._labels.values() for _, c in labels} | set(self._obj_categories.values())))
+        categories = (sidecar and sidecar.categories) or tuple(sorted(set(self._obj_categories.values())))
         super().__init__(root, frames, sidecar, seed, categories)
 
     def frame_files(self) -> list[Path]:
@@ -183,24 +174,35 @@ class BopObservationReader(ImportedObservations):
         return files
 
     def labels(self, ref: FrameRef) -> list[tuple[int, str]]:
-        """(instance id, category) of each annotation (mask_visib index) of a frame."""
-        if ref.key in self._labels:
-            return self._labels[ref.key]
+        """(instance id, category) of each annotation (mask_visib index) of a frame: the object of
+        each annotation from the sidecar frame's ``instance_obj_ids``, else from ``scene_gt.json``
+        (its ``obj_id`` only); the object's category from the sidecar's ``obj_categories``; the
+        instance id from the sidecar frame's ``instance_ids`` (else annotation index + 1)."""
         scene, im = ref.key.split("/")
-        if scene not in self._annotation_objects:
-            if not self._obj_categories:
-                raise ValueError(
-                    f"{self.split / scene}: BOP gives its objects no category; add "
-                    f'{{"categories_by_obj_id": {{"1": "mug", ...}}}} to a simgen_export.json at {self.root}')
-            warnings.warn(ImportedDatasetWarning(
-                f"{self.split / scene}: masks matched to objects through the obj_id of scene_gt.json (poses unread)"),
-                stacklevel=3)
-            self._annotation_objects[scene] = read_annotation_objects(self.split / scene / "scene_gt.json")
-        objs = self._annotation_objects[scene].get(int(im), [])
+        if not self._obj_categories:
+            raise ValueError(
+                f"{self.split / scene}: BOP gives its objects no category; add "
+                f'{{"obj_categories": {{"1": "mug", ...}}}} to a simgen_export.json at {self.root}')
+        if ref.key in self._frame_objects:
+            objs = self._frame_objects[ref.key]
+        else:
+            if scene not in self._annotation_objects:
+                self._annotation_objects[scene] = read_annotation_objects(self.split / scene / "scene_gt.json")
+            objs = self._annotation_objects[scene].get(int(im), [])
         unknown = sorted({o for o in objs if o not in self._obj_categories})
         if unknown:
-            raise ValueError(f"{self.split / scene}: obj_id {unknown} have no category in categories_by_obj_id")
-        return [(k + 1, self._obj_categories[o]) for k, o in enumerate(objs)]
+            raise ValueError(f"{self.split / scene}: obj_id {unknown} have no category in obj_categories "
+                             f"of {self.sidecar.path if self.sidecar else 'the sidecar'}")
+        ids = self._instance_ids.get(ref.key, [k + 1 for k in range(len(objs))])
+        if len(ids) != len(objs):
+            raise ValueError(f"{self.sidecar.path}: frame {ref.key} lists {len(ids)} instance_ids, "
+                             f"scene_gt.json {len(objs)} annotations")
+        return [(i, self._obj_categories[o]) for i, o in zip(ids, objs)]
+
+    def sidecar_handles(self, ref: FrameRef) -> dict[int, bool]:
+        """Instance id -> mug handle visible, from the sidecar frame's ``handle_visible`` list
+        (aligned with its ``instance_ids``); empty when it has none."""
+        return dict(self._handles.get(ref.key, {}))
 
     def load_frame(self, ref: FrameRef):
         scene, im = ref.key.split("/")

@@ -4,17 +4,18 @@ Read per the BOP format (thodan/bop_toolkit ``docs/bop_datasets_format.md``, ``i
 
     <scene:06d>/scene_gt.json       per image: [{obj_id, cam_R_m2c (3x3 row-wise), cam_t_m2c (mm)}, ...]
                                     (annotation k <-> mask_visib/<im>_<k:06d>.png)
-    <scene:06d>/scene_gt_info.json  optional: px_count_visib, visib_fract per annotation
+    <scene:06d>/scene_gt_info.json  optional: px_count_visib, visib_fract per annotation (else the
+                                    visible mask's pixels and NaN)
     models/models_info.json         per obj_id: size_x/y/z, min_x/y/z (mm), diameter, symmetries
     models/obj_<obj_id:06d>.ply     the model, mm, origin at the centre of its 3D bounding box
 
 A simgen export's models carry the NOCS axes (y up; the models_info symmetries are continuous
 about y for bottle, bowl and can), so the model frame is the NOCS frame scaled by s (mm):
 ``p_cam = R (s p_nocs) + t`` with R = cam_R_m2c, t = cam_t_m2c / 1000 and s = the model's
-bounding-box diagonal in metres; size = the extents divided by that diagonal. A mug's handle
-visibility comes from the annotation's ``handle_visible`` (a simgen extension) or the sidecar's
-frame annotations when present, else the mug counts as not symmetric (NOCS's default for a
-missing handle flag).
+bounding-box diagonal in metres; size = the extents divided by that diagonal. BOP has no mug handle
+visibility: an annotation's ``handle_visible`` (not a BOP key) or the sidecar frame's
+``handle_visible`` list (aligned with its ``instance_ids``) is read when present, else the mug
+counts as handle visible, not symmetric (NOCS's default for a missing flag).
 """
 
 from __future__ import annotations
@@ -74,8 +75,8 @@ class BopGroundTruthReader:
         labels = obs.labels(ref)
         if len(labels) != len(annotations):
             raise ValueError(f"{where}: image {int(im)} has {len(annotations)} annotations, the masks {len(labels)}")
-        sidecar_handles = self._sidecar_handles(ref.key)
         infos = scene_info.get(int(im), [{}] * len(annotations))
+        handles = obs.sidecar_handles(ref)
         observed = obs.observed_ids(index, view)
         _, mask, _, _, _ = obs.load_frame(ref)
         out = []
@@ -89,7 +90,7 @@ class BopGroundTruthReader:
             diagonal_mm = float(np.linalg.norm(extents))
             R = np.asarray(a["cam_R_m2c"], dtype=np.float64).reshape(3, 3)
             t = np.asarray(a["cam_t_m2c"], dtype=np.float64).reshape(3) / 1000.0
-            handle = a.get("handle_visible", sidecar_handles.get(iid, True))
+            handle = a.get("handle_visible", handles.get(iid, True))
             asset_id = f"obj_{obj_id:06d}"
             self._asset_categories[asset_id] = category
             out.append(InstanceGroundTruth(
@@ -98,24 +99,10 @@ class BopGroundTruthReader:
                 size=(extents / diagonal_mm).astype(np.float32), symmetry=symmetry_label(category),
                 handle_visible=bool(category == "mug" and handle),
                 visible_fraction=float(infos[k].get("visib_fract", float("nan"))) if k < len(infos) else float("nan"),
-                visible_pixels=int(np.count_nonzero(mask == iid)), observed=int(iid) in observed,
+                visible_pixels=int(infos[k]["px_count_visib"]) if k < len(infos) and "px_count_visib" in infos[k]
+                else int(np.count_nonzero(mask == iid)), observed=int(iid) in observed,
             ))
         return sorted(out, key=lambda g: g.instance_id)
-
-    def _sidecar_handles(self, key: str) -> dict[int, bool]:
-        sidecar = self.observations.sidecar
-        if sidecar is None:
-            return {}
-        entries = sidecar.raw.get("frames", [])
-        if isinstance(entries, dict):
-            entries = [{"frame": k, **v} for k, v in entries.items()]
-        from simgen.dataset.import_bop import _sidecar_key
-
-        for entry in entries:
-            if _sidecar_key(entry) == key:
-                anns = entry.get("annotations", entry.get("instances")) or []
-                return {int(a["instance_id"]): bool(a["handle_visible"]) for a in anns if "handle_visible" in a}
-        return {}
 
     @lru_cache(maxsize=256)
     def asset(self, asset_id: str) -> AssetGroundTruth:

@@ -139,12 +139,34 @@ def read_sidecar(path: Path, frame_key: Callable[[dict], str]) -> Sidecar:
         frames[frame_key(entry)] = FrameInfo(int(scene), int(view),
                                              None if K is None else _matrix(K, (3, 3), f"{where}.intrinsics"),
                                              None if c2w is None else _matrix(c2w, (4, 4), f"{where}.camera_to_world"))
-    categories = _first(raw, "categories")
+    categories = _first(raw, "categories", "priors")  # simgen export lists the recipe's categories' priors
+    if categories is None and isinstance(raw.get("class_ids"), dict):
+        categories = sorted(raw["class_ids"], key=lambda c: raw["class_ids"][c])
     if categories is None and isinstance(raw.get("recipe"), dict):
         categories = (raw["recipe"].get("objects") or {}).get("categories")
     return Sidecar(Path(path), None if _first(raw, "seed") is None else int(raw["seed"]),
                    number("points_per_instance"), number("min_visible_pixels"), number("prior_points"),
                    None if categories is None else tuple(str(c) for c in categories), frames, raw)
+
+
+def find_split(root: Path, holds_scenes: Callable[[Path], bool], layout_name: str, looked_for: str) -> Path:
+    """The folder holding a layout's scene folders: ``root``, or its one descendant (up to two
+    levels down, e.g. NOCS ``real/test``, BOP ``test``) that does; errors name what was looked for."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such folder")
+    if holds_scenes(root):
+        return root
+    level = [root]
+    for _ in range(2):
+        level = sorted(d for folder in level for d in folder.iterdir() if d.is_dir())
+        splits = [d for d in level if holds_scenes(d)]
+        if len(splits) == 1:
+            return splits[0]
+        if splits:
+            raise ValueError(f"{root}: holds several {layout_name} splits "
+                             f"({', '.join(str(d.relative_to(root)) for d in splits)}); give one of them")
+    raise FileNotFoundError(f"{root}: no {layout_name} scene folders ({looked_for}) in it or two levels below")
 
 
 # ---- images --------------------------------------------------------------------------------

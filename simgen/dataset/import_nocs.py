@@ -37,6 +37,7 @@ from simgen.dataset.import_common import (
     ImportedObservations,
     estimate_camera_to_world,
     find_sidecar,
+    find_split as common_find_split,
     frames_from_sidecar,
     frames_without_sidecar,
     nocs_default_categories,
@@ -114,24 +115,15 @@ def read_nocs_mask(path: Path) -> np.ndarray:
     return ids
 
 
+def holds_scenes(folder: Path) -> bool:
+    """Whether ``folder`` holds NOCS scene folders (``scene_<n>`` or ``NNNNN`` with ``NNNN_depth.png``)."""
+    return any(_SCENE_DIR.match(d.name) and any(d.glob("*_depth.png")) for d in folder.iterdir() if d.is_dir())
+
+
 def find_split(root: Path) -> Path:
-    """The folder holding the scene folders: ``root`` itself or its one subfolder that does."""
-    root = Path(root)
-
-    def holds_scenes(folder: Path) -> bool:
-        return any(_SCENE_DIR.match(d.name) and any(d.glob("*_depth.png")) for d in folder.iterdir() if d.is_dir())
-
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root}: no such folder")
-    if holds_scenes(root):
-        return root
-    splits = sorted(d for d in root.iterdir() if d.is_dir() and holds_scenes(d))
-    if len(splits) == 1:
-        return splits[0]
-    if not splits:
-        raise FileNotFoundError(f"{root}: no NOCS scene folders (scene_<n>/NNNN_depth.png or NNNNN/NNNN_depth.png) "
-                                "in it or in its subfolders")
-    raise ValueError(f"{root}: holds several NOCS splits ({', '.join(d.name for d in splits)}); give one of them")
+    """The folder holding the scene folders: ``root`` or its one descendant that does (two levels at
+    most: REAL275's ``real_test``, ``Real/test``, simgen export's ``real/test``)."""
+    return common_find_split(root, holds_scenes, "NOCS", "scene_<n>/NNNN_depth.png or NNNNN/NNNN_depth.png")
 
 
 def list_frames(split: Path) -> list[str]:

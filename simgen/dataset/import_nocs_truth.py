@@ -17,6 +17,9 @@ Models (for the dense canonical points): ``obj_models/<split>/<name>.obj`` (real
 ``obj_models/<split>/<synset>/<model_id>/model.obj`` (CAMERA, z flipped as NOCS's ``load_mesh``),
 brought into the NOCS frame by ``import_common_truth.nocs_asset``.
 
+NOCS records no visible fraction (NaN here) and no clean mask: ``visible_pixels`` counts the
+instance's pixels in ``_mask.png`` (the detector's mask the observations use).
+
 The pickles are decoded with an unpickler that accepts numpy arrays and plain Python values only.
 """
 
