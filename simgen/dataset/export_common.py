@@ -34,7 +34,6 @@ from simgen.config import load_dataclass
 from simgen.dataset import layout
 from simgen.dataset.ground_truth_reader import GroundTruthReader, InstanceGroundTruth
 from simgen.dataset.observation_reader import ObservationReader, ViewObservation
-from simgen.dataset.npz import read_npz
 from simgen.recipe import TableConfig
 
 #: NOCS class ids (0 = background), the order of NOCS's ``synset_names``; BOP keeps them too.
@@ -163,9 +162,6 @@ class SourceDataset:
     def indices(self) -> list[int]:
         return self.observations.indices
 
-    def num_frames(self) -> int:
-        return sum(int(read_npz(layout.observation_path(self.root, i))["num_views"]) for i in self.indices)
-
     def has_color(self) -> bool:
         """Whether the observations carry ``view_{v}/rgb`` (checked on the first scene)."""
         with np.load(layout.observation_path(self.root, self.indices[0]), allow_pickle=False) as d:
@@ -181,15 +177,10 @@ class SourceDataset:
     def frames(self) -> Iterator[Frame]:
         for i in self.indices:
             scene = self.observations.scene(i)
-            raw = None
+            truth = self.truth.scene_arrays(i)
             for v, obs in enumerate(scene.views):
-                rgb = getattr(obs, "rgb", None)
-                if not hasattr(obs, "rgb"):  # a reader that predates the colour keys: take the member itself
-                    raw = raw if raw is not None else read_npz(layout.observation_path(self.root, i))
-                    rgb = raw.get(f"view_{v}/rgb")
-                clean = self.truth.scene_arrays(i)[f"view_{v}/instance_mask_clean"]
-                yield Frame(i, v, obs, None if rgb is None else np.asarray(rgb, dtype=np.uint8), self.truth.view(i, v),
-                            clean)
+                rgb = None if obs.rgb is None else np.asarray(obs.rgb, dtype=np.uint8)
+                yield Frame(i, v, obs, rgb, self.truth.view(i, v), truth[f"view_{v}/instance_mask_clean"])
 
     def copy_priors(self, out: Path) -> list[str]:
         """Copy ``priors/<category>.npy`` into ``out/priors``; returns the categories copied."""
