@@ -1,5 +1,5 @@
 """native -> ``simgen export --format nocs|bop`` -> import: the same observations (to the depth
-quantisation), the same ground truth and the same metrics.
+quantisation; colour exactly), the same ground truth and the same metrics.
 
 Tolerances, and why:
 * depth: half the stored unit (NOCS 1 mm, BOP ``depth_scale`` mm); points: their back-projection,
@@ -43,11 +43,11 @@ def exported(tmp_path_factory, cache_dir) -> dict[str, Path]:
 
     root = tmp_path_factory.mktemp("round_trip")
     recipe = tiny("tabletop", sensor__depth_model="kinect", sensor__mask_noise_max_pixels=2,
-                  observation__gt_dense_points=4096, camera__views=2)
+                  observation__gt_dense_points=4096, camera__views=2, appearance__enabled=True)
     generate_dataset(recipe, root / "native", num_scenes=2, seed=11, workers=1, cache_dir=cache_dir, progress=False)
     out = {"native": root / "native"}
     for fmt in FORMATS:
-        assert simgen_main(["export", "--format", fmt, "--no-color", str(root / "native"), str(root / fmt)]) == 0
+        assert simgen_main(["export", "--format", fmt, str(root / "native"), str(root / fmt)]) == 0
         out[fmt] = root / fmt
     return out
 
@@ -86,6 +86,9 @@ def test_round_trip_gives_the_same_observations(exported, fmt, tmp_path):
             np.testing.assert_array_equal(b.bbox_2d, a.bbox_2d)
             np.testing.assert_array_equal(b.instance_mask, a.instance_mask)  # the noisy (detector) mask
             np.testing.assert_array_equal(b.intrinsics, a.intrinsics)
+            assert a.rgb is not None and a.point_rgb is not None
+            np.testing.assert_array_equal(b.rgb, a.rgb)  # colour is lossless (8-bit PNG)
+            np.testing.assert_array_equal(b.point_rgb, a.point_rgb)
             np.testing.assert_allclose(b.camera_to_world, a.camera_to_world, atol=1e-6)
             assert np.abs(b.depth - a.depth).max() <= unit_m / 2 + 1e-6
             np.testing.assert_array_equal(b.depth > 0, a.depth > 0)

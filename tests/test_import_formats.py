@@ -210,6 +210,103 @@ def test_plane_extrinsics_need_a_plane():
                                              REAL_K, rng)).all()
 
 
+# ---- BOP ----------------------------------------------------------------------------------
+
+BOP_K = np.array([[300.0, 0, 160.0], [0, 300.0, 120.0], [0, 0, 1]])
+#: annotation k -> (obj_id, (row0, row1, col0, col1)); obj 1 a bottle, 2 a mug
+BOP_ANNOTATIONS = [(2, (100, 140, 60, 100)), (1, (90, 170, 200, 240))]
+BOP_EXTENTS_MM = {1: (60.0, 180.0, 60.0), 2: (110.0, 90.0, 85.0)}
+
+
+def write_bop(root: Path, sidecar: dict | None) -> Path:
+    """A BOP scenewise folder: test/000003 with images 0 (extrinsics given) and 1 (none)."""
+    scene = root / "test" / "000003"
+    (scene / "depth").mkdir(parents=True)
+    (scene / "mask_visib").mkdir()
+    w2c = np.eye(4)
+    w2c[:3, :3] = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]) @ np.array(  # camera 30 deg down
+        [[1, 0, 0], [0, np.cos(0.5), -np.sin(0.5)], [0, np.sin(0.5), np.cos(0.5)]])
+    w2c[:3, 3] = [0.0, 0.1, 0.8]
+    cameras, gts = {}, {}
+    for im in (0, 1):
+        depth = np.full((240, 320), 0.9)
+        for k, (_, (r0, r1, c0, c1)) in enumerate(BOP_ANNOTATIONS):
+            depth[r0:r1, c0 + im:c1 + im] = 0.7
+            mask = np.zeros((240, 320), np.uint8)
+            mask[r0:r1, c0 + im:c1 + im] = 255
+            Image.fromarray(mask).save(scene / "mask_visib" / f"{im:06d}_{k:06d}.png")
+        Image.fromarray(np.round(depth * 1000 / 0.1).astype(np.uint16)).save(scene / "depth" / f"{im:06d}.png")
+        cameras[str(im)] = {"cam_K": BOP_K.ravel().tolist(), "depth_scale": 0.1}
+        if im == 0:
+            cameras[str(im)].update(cam_R_w2c=w2c[:3, :3].ravel().tolist(), cam_t_w2c=(w2c[:3, 3] * 1000).tolist())
+        gts[str(im)] = [{"obj_id": o, "cam_R_m2c": rt(0.2 * (k + 1), [0, 0, 0], 1.0)[:3, :3].ravel().tolist(),
+                         "cam_t_m2c": [10.0 * k, -20.0, 700.0 + im]} for k, (o, _) in enumerate(BOP_ANNOTATIONS)]
+    (scene / "scene_camera.json").write_text(json.dumps(cameras))
+    (scene / "scene_gt.json").write_text(json.dumps(gts))
+    models = root / "models"
+    models.mkdir()
+    info = {}
+    for obj, extents in BOP_EXTENTS_MM.items():
+        trimesh.creation.box(extents=extents).export(models / f"obj_{obj:06d}.ply")
+        info[str(obj)] = {"diameter": float(np.linalg.norm(extents)), **{f"min_{a}": -e / 2 for a, e in zip("xyz", extents)},
+                          **{f"size_{a}": e for a, e in zip("xyz", extents)}}
+    (models / "models_info.json").write_text(json.dumps(info))
+    if sidecar is not None:
+        (root / "simgen_export.json").write_text(json.dumps(sidecar))
+    return root
+
+
+@pytest.fixture(scope="module")
+def bop_root(tmp_path_factory) -> Path:
+    return write_bop(tmp_path_factory.mktemp("bop") / "BOP", {"obj_categories": {"1": "bottle", "2": "mug"}})
+
+
+def test_bop_observations_follow_the_scenewise_layout(bop_root, tmp_path):
+    assert detect_format(bop_root) == "bop"
+    reader = open_observations(bop_root)
+    assert reader.indices == [3] and reader.categories == ("bottle", "mug")  # scene folder 000003, images = views
+    with pytest.warns(ImportedDatasetWarning, match="estimated from the table plane|procedural"):
+        scene = reader.scene(3)
+        reader.prior("mug")
+    a, b = scene.views
+    np.testing.assert_allclose(a.intrinsics, BOP_K)
+    np.testing.assert_allclose(a.depth[100, 60], 0.7, atol=1e-6)  # depth * depth_scale = mm
+    assert a.instance_ids.tolist() == [1, 2] and a.categories.tolist() == ["mug", "bottle"]  # annotation k -> id k + 1
+    assert a.visible_pixels.tolist() == [40 * 40, 80 * 40]
+    mask = np.zeros((240, 320), np.int32)
+    for k, (_, (r0, r1, c0, c1)) in enumerate(BOP_ANNOTATIONS):
+        mask[r0:r1, c0 + 1:c1 + 1] = k + 1
+    np.testing.assert_array_equal(b.instance_mask, mask)
+    expected = extract_instances(b.depth, mask, BOP_K.astype(np.float32), {1: "mug", 2: "bottle"}, 1024, 150,
+                                 view_rngs(0, 3, 1)[1])
+    np.testing.assert_array_equal(b.points, np.stack([e.points for e in expected]))
+    w2c = np.linalg.inv(a.camera_to_world)  # image 0: cam_R_w2c / cam_t_w2c (mm)
+    np.testing.assert_allclose(w2c[:3, 3], [0.0, 0.1, 0.8], atol=1e-6)
+    # image 1: none given, so the dominant plane (here the frontal background at 0.9 m) is the table
+    np.testing.assert_allclose(b.camera_to_world[2, :3], [0, 0, -1], atol=1e-6)
+    # a BOP folder of one's own needs the categories of its objects
+    plain = write_bop(tmp_path / "plain", None)
+    with pytest.raises(ValueError, match="obj_categories"):
+        open_observations(plain).scene(0)  # without sidecar: one scene per image
+
+
+def test_bop_ground_truth_reads_scene_gt_and_models(bop_root):
+    truth = open_ground_truth(bop_root)
+    gts = truth.view(3, 1)
+    assert [(g.instance_id, g.category, g.asset_id) for g in gts] == [(1, "mug", "obj_000002"), (2, "bottle", "obj_000001")]
+    for k, g in enumerate(gts):
+        extents = np.array(BOP_EXTENTS_MM[BOP_ANNOTATIONS[k][0]])
+        assert g.scale == pytest.approx(np.linalg.norm(extents) / 1000)
+        np.testing.assert_allclose(g.size, extents / np.linalg.norm(extents), atol=1e-6)
+        np.testing.assert_allclose(g.rotation, rt(0.2 * (k + 1), [0, 0, 0], 1.0)[:3, :3], atol=1e-6)
+        np.testing.assert_allclose(g.translation, [0.01 * k, -0.02, 0.701], atol=1e-6)
+        assert g.observed
+    assert gts[0].handle_visible and not gts[0].symmetric_about_y  # no flag in BOP: NOCS's default
+    assert gts[1].symmetric_about_y
+    shape = truth.asset("obj_000001").dense_points
+    assert np.linalg.norm(shape.max(0) - shape.min(0)) == pytest.approx(1.0, abs=1e-6)
+
+
 # ---- the self-supervision boundary ---------------------------------------------------------
 
 OBSERVATION_SIDE = ("formats", "import_common", "import_nocs", "import_bop")

@@ -216,12 +216,12 @@ def build_view(depth: np.ndarray, instance_mask: np.ndarray, K: np.ndarray, came
         categories: instance id -> category of the instances to cut out (others stay in the mask
             as occluders only).
         seed, scene, view: select the points stream ``view_rngs(seed, scene, view)[1]``.
-        rgb: (H, W, 3) uint8 colour image on the depth grid, or None; when given and the
-            observation format has colour fields, ``rgb`` and ``point_rgb`` are filled in.
+        rgb: (H, W, 3) uint8 sRGB colour image on the depth grid, or None; when given, ``rgb`` and
+            ``point_rgb`` (each point's pixel colour, as the pipeline takes it) are filled in.
     """
     K = np.asarray(K, dtype=np.float32)
     instances = extract_instances(depth, instance_mask, K, categories, points_per_instance, min_visible_pixels,
-                                  view_rngs(seed, scene, view)[1])
+                                  view_rngs(seed, scene, view)[1], rgb=rgb)
     n0 = points_per_instance
     fields = dict(
         depth=depth.astype(np.float32),
@@ -235,23 +235,11 @@ def build_view(depth: np.ndarray, instance_mask: np.ndarray, K: np.ndarray, came
         visible_pixels=np.array([i.visible_pixels for i in instances], dtype=np.int32),
         bbox_2d=np.array([i.bbox_2d for i in instances], dtype=np.int32).reshape(-1, 4),
     )
-    names = {f.name for f in dataclasses.fields(ViewObservation)}
-    if rgb is not None and "rgb" in names:
+    if rgb is not None:
         fields["rgb"] = rgb
-        if "point_rgb" in names:
-            fields["point_rgb"] = _point_colours(depth, rgb, K, fields["points"])
-    return ViewObservation(**{k: v for k, v in fields.items() if k in names})
-
-
-def _point_colours(depth, rgb, K, points) -> np.ndarray:
-    """(K, N0, 3) uint8 colour of the pixel each point was drawn from (reprojected, exact for
-    back-projected pixels)."""
-    if len(points) == 0:
-        return np.zeros((0, points.shape[1], 3), np.uint8)
-    z = np.where(points[..., 2] > 0, points[..., 2], 1.0)
-    u = np.rint(points[..., 0] * K[0, 0] / z + K[0, 2]).astype(int).clip(0, depth.shape[1] - 1)
-    v = np.rint(points[..., 1] * K[1, 1] / z + K[1, 2]).astype(int).clip(0, depth.shape[0] - 1)
-    return rgb[v, u].astype(np.uint8)
+        fields["point_rgb"] = (np.stack([i.colours for i in instances]) if instances
+                               else np.zeros((0, n0, 3), np.uint8))
+    return ViewObservation(**fields)
 
 
 def valid_pixel_counts(depth: np.ndarray, instance_mask: np.ndarray) -> dict[int, int]:
