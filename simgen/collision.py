@@ -60,6 +60,11 @@ def is_convex_enough(mesh: trimesh.Trimesh) -> bool:
     return float(mesh.volume) >= CONVEX_VOLUME_RATIO * float(mesh.convex_hull.volume)
 
 
+def cached_collision_path(asset: Asset, cache_dir: Path | None = None) -> Path:
+    """Where ``collision_mesh_path`` keeps the collision OBJ of ``asset`` (it may not exist yet)."""
+    return Path(cache_dir or default_cache_dir()) / "collision" / f"{mesh_digest(asset.mesh)}.obj"
+
+
 def collision_mesh_path(asset: Asset, cache_dir: Path | None = None) -> Path:
     """Path of the cached collision OBJ of ``asset`` (NOCS frame), computing it if missing.
 
@@ -69,9 +74,9 @@ def collision_mesh_path(asset: Asset, cache_dir: Path | None = None) -> Path:
     """
     import pybullet
 
-    cache_dir = Path(cache_dir or default_cache_dir()) / "collision"
+    path = cached_collision_path(asset, cache_dir)
+    cache_dir = path.parent
     cache_dir.mkdir(parents=True, exist_ok=True)
-    path = cache_dir / f"{mesh_digest(asset.mesh)}.obj"
     if path.exists():
         return path
     with tempfile.TemporaryDirectory(dir=cache_dir) as tmp:

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from simgen.assets.library import AssetPool, build_asset_pool, category_prior
 from simgen.assets.seeds import name_key
-from simgen.collision import collision_mesh_path
+from simgen.collision import cached_collision_path, collision_mesh_path
 from simgen.config import as_plain_dict
 from simgen.dataset import layout
 from simgen.dataset.manifest import (
@@ -50,6 +50,10 @@ from simgen.recipe import Recipe, recipe_from_mapping
 #: crash loses almost nothing), large ones cost at most about 1/20 of the run.
 _MANIFEST_MIN_INTERVAL_S = 0.25
 _MANIFEST_COST_FACTOR = 20.0
+
+
+#: ``generate_dataset(backend=...)``: worker processes on this machine, or Ray tasks.
+BACKENDS = ("process", "ray")
 
 
 class DatasetError(RuntimeError):
@@ -141,7 +145,7 @@ def prepare_dataset(out: Path, recipe: Recipe, seed: int, cache_dir: Path | None
                 "source": np.array(asset.source),
             },
         )
-    todo = pool.all_assets()
+    todo = [a for a in pool.all_assets() if not cached_collision_path(a, cache_dir).exists()]  # no pool for a full cache
     if workers > 1 and len(todo) > 1:
         with multiprocessing.get_context("spawn").Pool(workers, initializer=_stdout_to_stderr) as p:
             list(tqdm(p.imap(_collision_task, [(a, cache_dir) for a in todo]), total=len(todo), desc="collision shapes", unit="mesh", leave=False))
@@ -251,20 +255,28 @@ def generate_dataset(
     cache_dir: str | Path | None = None,
     progress: bool = True,
     command: Sequence[str] | None = None,
+    backend: str = "process",
+    address: str | None = None,
 ) -> GenerationSummary:
     """Generate ``num_scenes`` scenes of ``recipe`` into ``out`` (see README, "Dataset format").
 
     ``resume``: complete the dataset in ``out`` (same recipe and seed); the scenes it keeps are
     checked against the manifest's checksums and a bad one is written again, with a warning naming
     its file. ``command``: the command line, recorded in this run's manifest record.
+    ``backend``: ``"process"`` (``workers`` processes on this machine) or ``"ray"`` (``workers``
+    Ray tasks, one CPU each: a local Ray instance, or the cluster at ``address``; see
+    ``simgen.ray_backend``). Both give the same bytes.
     """
     if num_scenes < 1:
         raise ValueError(f"num_scenes must be >= 1, got {num_scenes}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r}: accepted {', '.join(BACKENDS)}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"--address {address}: a Ray cluster address needs --backend ray")
     out = Path(out)
     cache_dir = Path(cache_dir) if cache_dir else None
-    recipe_dict = as_plain_dict(recipe)
     manifest_path = out / layout.MANIFEST
     previous: dict = {}
     if manifest_path.exists():
@@ -283,6 +295,25 @@ def generate_dataset(
     elif out.exists() and any(out.iterdir()):
         raise DatasetError(f"{out}: folder exists, is not empty and holds no {layout.MANIFEST}; choose an empty or new --out")
     _check_writable(out)
+    session = None
+    if backend == "ray":  # before anything is written: a bad address leaves the folder as it was
+        from simgen import ray_backend
+
+        session = ray_backend.connect(workers, address)
+    try:
+        return _generate_into(out, recipe, num_scenes, seed, workers, resume, cache_dir, progress, command, previous,
+                              backend, address, session)
+    finally:
+        if session is not None:
+            session.close()
+
+
+def _generate_into(out: Path, recipe: Recipe, num_scenes: int, seed: int, workers: int, resume: bool,
+                   cache_dir: Path | None, progress: bool, command: Sequence[str] | None, previous: dict,
+                   backend: str, address: str | None, session) -> GenerationSummary:
+    """``generate_dataset`` once its arguments and ``out`` are checked (``session``: a
+    ``ray_backend.RaySession`` for the Ray backend, else None)."""
+    recipe_dict = as_plain_dict(recipe)
     _remove_partial_files(out)
 
     run = {
@@ -290,7 +321,7 @@ def generate_dataset(
         "finished": None,  # stays null when the run is killed
         "command": list(command) if command is not None else None,
         "options": {"num_scenes": num_scenes, "seed": seed, "workers": workers, "resume": resume,
-                    "cache_dir": str(cache_dir) if cache_dir else None},
+                    "cache_dir": str(cache_dir) if cache_dir else None, "backend": backend, "address": address},
         "software": software_versions(),
         "scenes_written": [],
         "scenes_rewritten": {},
@@ -313,7 +344,8 @@ def generate_dataset(
     run["scenes_rewritten"] = {layout.scene_name(i): problems for i, problems in sorted(bad.items())}
     _refresh_statistics(manifest)
     write_manifest(out, manifest)  # the run is on record before it writes a file
-    pool = prepare_dataset(out, recipe, seed, cache_dir, workers)
+    # Collision shapes are made here on the driver (Ray workers get them from it): local processes.
+    pool = prepare_dataset(out, recipe, seed, cache_dir, workers if session is None else min(workers, os.cpu_count() or 1))
 
     todo = [i for i in range(num_scenes) if i not in kept]
     rejections: collections.Counter = collections.Counter()
@@ -333,8 +365,16 @@ def generate_dataset(
 
     bar = tqdm(total=len(todo), desc=f"generating {recipe.name}", unit="scene", disable=not progress)
     mp_pool = None
+    results = None
     try:
-        if workers == 1:
+        if session is not None:
+            from simgen import ray_backend
+
+            run["ray"] = {"version": ray_backend.ray.__version__, "connect_seconds": round(session.connect_seconds, 3),
+                          "cluster_cpus": session.cluster_cpus}
+            job = ray_backend.ship(recipe, pool, seed, cache_dir)
+            results = ray_backend.scene_results(session, job, out, todo, workers, run["ray"])
+        elif workers == 1:
             _init_worker(recipe, pool, seed, cache_dir, str(out))
             results = map(_scene_task, todo)
         else:
@@ -368,9 +408,11 @@ def generate_dataset(
         bar.close()
         if mp_pool is not None:
             mp_pool.terminate()
-        if workers == 1 and _WORKER is not None:
+        if session is None and workers == 1 and _WORKER is not None:
             _WORKER[0].close()
             globals()["_WORKER"] = None
+        if session is not None and results is not None:
+            results.close()  # cancels the Ray tasks still running
         save()  # what was finished stays on record, even when a scene failed
     seconds = time.perf_counter() - t_start
     return GenerationSummary(

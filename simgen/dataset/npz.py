@@ -18,31 +18,51 @@ import numpy as np
 _FIXED_TIME = (1980, 1, 1, 0, 0, 0)
 
 
-def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: int = 1) -> None:
-    """Write ``arrays`` to ``path`` atomically (temporary file in the same folder, then rename).
+def npz_bytes(arrays: dict[str, np.ndarray], compress: int = 1, name: str = "npz") -> bytes:
+    """The bytes of the ``.npz`` holding ``arrays`` (members sorted by key, fixed timestamps).
 
-    Keys may contain '/' to group members. ``compress`` is the zlib level (0 = stored).
+    Keys may contain '/' to group members. ``compress`` is the zlib level (0 = stored). ``name``
+    names the file in errors. The same arrays always give the same bytes, wherever they are made
+    (``simgen generate --backend ray`` makes them on the workers and writes them on the driver).
     """
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", compression=method, compresslevel=compress or None) as zf:
+        for key in sorted(arrays):
+            arr = np.asarray(arrays[key])
+            if arr.dtype == object:
+                raise TypeError(f"{name}: member {key!r} has dtype object; store strings as str arrays")
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.require(arr, requirements='C'), allow_pickle=False)  # keeps 0-d
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=_FIXED_TIME)
+            info.compress_type = method
+            zf.writestr(info, buf.getvalue())
+    return out.getvalue()
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file in the same folder, flushed to
+    disk, then renamed over ``path``; nothing is left behind on failure."""
     path = Path(path)
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
-    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
     try:
-        with zipfile.ZipFile(tmp, "w", compression=method, compresslevel=compress or None) as zf:
-            for key in sorted(arrays):
-                arr = np.asarray(arrays[key])
-                if arr.dtype == object:
-                    raise TypeError(f"{path.name}: member {key!r} has dtype object; store strings as str arrays")
-                buf = io.BytesIO()
-                np.lib.format.write_array(buf, np.require(arr, requirements='C'), allow_pickle=False)  # keeps 0-d
-                info = zipfile.ZipInfo(f"{key}.npy", date_time=_FIXED_TIME)
-                info.compress_type = method
-                zf.writestr(info, buf.getvalue())
-            zf.fp.flush()
-            os.fsync(zf.fp.fileno())
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: int = 1) -> None:
+    """Write ``arrays`` to ``path`` atomically (``npz_bytes``, then ``write_bytes_atomic``).
+
+    Keys may contain '/' to group members. ``compress`` is the zlib level (0 = stored).
+    """
+    path = Path(path)
+    write_bytes_atomic(path, npz_bytes(arrays, compress, path.name))
 
 
 class CorruptFileError(ValueError):
