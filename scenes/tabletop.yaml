@@ -24,3 +24,14 @@ sensor:
 observation:
   points_per_instance: 1024
   min_visible_pixels: 150
+appearance:
+  # Colour: view_{v}/rgb and view_{v}/point_rgb (simgen.appearance). Drawn from a stream of its
+  # own, so depth, points and ground truth are the same with enabled: false.
+  enabled: true
+  objects: {hue: [0.0, 1.0], saturation: [0.25, 0.9], value: [0.25, 0.95]}
+  textures: {none: 0.4, stripes: 0.2, checker: 0.2, noise: 0.2}
+  texture_scale: [3.0, 10.0]
+  use_mesh_colours: true
+  table: {hue: [0.05, 0.12], saturation: [0.15, 0.5], value: [0.35, 0.8]}
+  floor: {hue: [0.0, 1.0], saturation: [0.0, 0.2], value: [0.15, 0.45]}
+  lights: {count: [1, 3], elevation_deg: [25, 85], azimuth_deg: [0, 360], intensity: [0.3, 0.7], ambient: [0.15, 0.35]}

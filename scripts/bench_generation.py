@@ -12,7 +12,10 @@ rendered every object alone at full resolution for its amodal count (``amodal_me
 each the best of ``--repeats`` runs per scene; and the visible-fraction error of the ray-cast
 amodal counts against that exact method.
 
-    .venv/bin/python scripts/bench_generation.py [--scenes 60] [--tiny-scenes 8] [--cost-scenes 20]
+    .venv/bin/python scripts/bench_generation.py [--scenes 60] [--tiny-scenes 8] [--cost-scenes 20] [--ray]
+
+``--ray`` adds ``ray_backend``: the Ray backend's throughput for 1 and 2 workers on the same
+scenes, beside the process backend's, and Ray's start-up times.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ def _render_cost(recipe, pool, seed, indices, repeats):
     visible-fraction error of the ray-cast amodal counts against full-resolution passes per object."""
     gen = SceneGenerator(with_colour(recipe, True), pool, seed)
     cam = recipe.camera
-    totals = collections.Counter()
+    totals, cpu = collections.Counter(), collections.Counter()
     errors, pixel_errors = [], []
     try:
         for index in indices:
@@ -67,12 +70,13 @@ def _render_cost(recipe, pool, seed, indices, repeats):
                     "render_stage_exact_amodal": lambda: r.render(scene, pose, amodal=True, amodal_method="exact")}
             views = {}
             for name, run in runs.items():
-                best = float("inf")
+                best, best_cpu = float("inf"), float("inf")
                 for _ in range(repeats):
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     views[name] = run()
-                    best = min(best, time.perf_counter() - t0)
+                    best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
                 totals[name] += best
+                cpu[name] += best_cpu
             fast, exact = views["render_stage_without_colour"], views["render_stage_exact_amodal"]
             visible = np.bincount(exact.instance_ids.ravel(), minlength=256)
             for inst, count in exact.amodal_pixels.items():
@@ -84,6 +88,7 @@ def _render_cost(recipe, pool, seed, indices, repeats):
         gen.close()
     n = len(indices)
     ms = {k: round(v / n * 1000, 2) for k, v in totals.items()}
+    ms.update({f"cpu_{k}": round(v / n * 1000, 2) for k, v in cpu.items()})
     return ms, {
         "instances": len(errors),
         "visible_fraction_max_abs_error": float(np.max(errors)) if errors else 0.0,
@@ -118,6 +123,44 @@ def _throughput(recipe, pool, seed, out, workers, indices, renderer="pyrender"):
     return n / seconds, {k: v / n for k, v in stages.items()}
 
 
+def _ray_throughput(recipe, pool, seed, out, indices, process_rate: dict[int, float]) -> dict:
+    """``--ray``: scenes/s of the Ray backend for 1 and 2 workers over ``indices`` (the scenes the
+    process backend was timed on), steady state, on one local Ray instance with 2 CPUs.
+
+    Tasks return the files' bytes and the driver writes them, as ``simgen generate --backend ray``
+    does. Every worker process first makes warm-up scenes (its generator is then built and
+    cached). Also times Ray's start-up: the local instance (``ray.init``) and the first scene of
+    a fresh worker (imports, generator, one scene).
+    """
+    from simgen import ray_backend
+
+    t0 = time.perf_counter()
+    session = ray_backend.connect(2, None)
+    start_s = time.perf_counter() - t0
+    try:
+        job = ray_backend.ship(recipe, pool, seed, None)
+        record: dict = {}
+        list(ray_backend.scene_results(session, job, out, range(30_000, 30_004), 2, record))  # warm-up, both processes
+        rates = {}
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            n = sum(1 for _ in ray_backend.scene_results(session, job, out, indices, workers))
+            rates[workers] = n / (time.perf_counter() - t0)
+    finally:
+        session.close()
+    return {
+        "scenes": len(indices),
+        "scenes_per_s_1_worker": round(rates[1], 3),
+        "scenes_per_s_2_workers": round(rates[2], 3),
+        "speedup_2_workers": round(rates[2] / rates[1], 3),
+        "over_process_backend_1_worker": round(rates[1] / process_rate[1], 3),
+        "over_process_backend_2_workers": round(rates[2] / process_rate[2], 3),
+        "ray_init_s": round(start_s, 2),
+        "first_scene_of_fresh_workers_s": record["first_scene_seconds"],
+        "worker_processes": len(record["workers_seen"]),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, default=60, help="scenes per pyrender measurement")
@@ -125,6 +168,7 @@ def main() -> None:
     parser.add_argument("--cost-scenes", type=int, default=20, help="scenes for the render-cost measurement")
     parser.add_argument("--repeats", type=int, default=3, help="runs per scene in the render-cost measurement (best kept)")
     parser.add_argument("--seed", type=int, default=2024)
+    parser.add_argument("--ray", action="store_true", help="also time the Ray backend (1 and 2 workers) on the same scenes")
     args = parser.parse_args()
     load_before = os.getloadavg()
 
@@ -140,10 +184,11 @@ def main() -> None:
         one, stages_one = _throughput(recipe, pool, args.seed, out, 1, indices)
         two, _ = _throughput(recipe, pool, args.seed, out, 2, indices)
         tiny_idx = list(range(args.tiny_scenes))
-        _, stages_py = _throughput(recipe, pool, args.seed, out, 1, tiny_idx)
+        _, stages_py = _throughput(with_colour(recipe, False), pool, args.seed, out, 1, tiny_idx)
         colour_rate, stages_colour = _throughput(with_colour(recipe, True), pool, args.seed, out, 1, tiny_idx)
         tiny, stages_tiny = _throughput(with_colour(recipe, False), pool, args.seed, out, 1, tiny_idx, renderer="tiny")
         cost_ms, amodal_accuracy = _render_cost(recipe, pool, args.seed, list(range(args.cost_scenes)), args.repeats)
+        ray_result = _ray_throughput(recipe, pool, args.seed, out, indices, {1: one, 2: two}) if args.ray else None
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, no GPU (Mesa llvmpipe via EGL)",
         "recipe": "scenes/tabletop.yaml, 640x480, 1 view",
@@ -171,6 +216,9 @@ def main() -> None:
             "colour_cost_over_bare_pass": round((cost_ms["render_stage_with_colour"] - cost_ms["render_stage_without_colour"])
                                                 / cost_ms["bare_depth_pass"], 3),
             "exact_amodal_stage_over_bare_pass": round(cost_ms["render_stage_exact_amodal"] / cost_ms["bare_depth_pass"], 3),
+            # process CPU time (all threads), steadier than wall time on a shared machine
+            "cpu_render_stage_with_colour_over_bare_pass": round(cost_ms["cpu_render_stage_with_colour"]
+                                                                 / cost_ms["cpu_bare_depth_pass"], 3),
             "ray_cast_amodal_accuracy": amodal_accuracy,
         },
         "load_average_1_5_15_min": {"before": [round(x, 2) for x in load_before],
@@ -179,6 +227,8 @@ def main() -> None:
                     "view_speedup_vs_tiny_renderer_with_colour": ">= 8",
                     "render_stage_with_colour_over_bare_pass": "<= 2"},
     }
+    if ray_result is not None:
+        result["ray_backend"] = ray_result
     print(json.dumps(result, indent=1))
 
 

@@ -151,9 +151,9 @@ def draw_appearance(config: AppearanceConfig, scene: Scene, rng: np.random.Gener
 
 
 def dot3(p: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """(M, 3) points times a (3, J) matrix without BLAS (a 3-term sum: no thread start-up, float32 kept)."""
-    m = np.asarray(m, np.float32)
-    return p[:, 0:1] * m[0] + p[:, 1:2] * m[1] + p[:, 2:3] * m[2]
+    """(M, 3) points times a (3, J) matrix, float32, without BLAS (whose threads cost more than
+    this small product on a busy machine)."""
+    return np.einsum("ij,jk->ik", p, np.asarray(m, np.float32))
 
 
 def texture_mix(material: Material, p_nocs: np.ndarray) -> np.ndarray:
@@ -162,51 +162,57 @@ def texture_mix(material: Material, p_nocs: np.ndarray) -> np.ndarray:
     if material.texture == "stripes":
         return (np.floor(2.0 * dot3(q, material.axis[:, None])[:, 0]) % 2).astype(np.float32)
     if material.texture == "checker":
-        return (np.floor(2.0 * q).sum(1) % 2).astype(np.float32)
+        return (np.floor(2.0 * q).astype(np.int32).sum(1) & 1).astype(np.float32)
     if material.texture == "noise":
         g = NOISE_LATTICE
+        lat = np.pad(material.lattice, ((0, 1),) * 3, mode="wrap").ravel()  # (g+1)^3: corner i+1 needs no modulo
         cell = np.floor(q)
         f = q - cell
         f = f * f * (3 - 2 * f)  # smoothstep: no creases at cell faces
-        i0 = cell.astype(np.intp) % g
-        i1 = (i0 + 1) % g
-        lat = material.lattice.ravel()
-        out = np.zeros(len(q), np.float32)
-        for ix, wx in ((i0[:, 0], 1 - f[:, 0]), (i1[:, 0], f[:, 0])):
-            for iy, wy in ((i0[:, 1], 1 - f[:, 1]), (i1[:, 1], f[:, 1])):
-                row, wxy = (ix * g + iy) * g, wx * wy
-                out += wxy * ((1 - f[:, 2]) * lat[row + i0[:, 2]] + f[:, 2] * lat[row + i1[:, 2]])
-        return out
+        i = cell.astype(np.int32) % g
+        base = (i[:, 0] * (g + 1) + i[:, 1]) * (g + 1) + i[:, 2]
+        sx, sy = (g + 1) ** 2, g + 1
+        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+
+        def along_z(b):
+            lo = lat[b]
+            return lo + fz * (lat[b + 1] - lo)
+
+        def along_yz(b):
+            lo = along_z(b)
+            return lo + fy * (along_z(b + sy) - lo)
+
+        lo = along_yz(base)
+        return lo + fx * (along_yz(base + sx) - lo)
     return np.zeros(len(q), np.float32)
 
 
-def depth_normals(depth: np.ndarray, ids: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+def depth_normals(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray,
                   fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     """(M, 3) float32 unit camera-frame normals (facing the camera) at pixels (rows, cols) of a z-depth image.
 
     With z(u, v) and pinhole intrinsics, the normal is proportional to (fx z_u, fy z_v,
-    -(z + (u - cx) z_u + (v - cy) z_v)). Derivatives are one-sided, the smaller of the forward and
-    backward difference among the neighbours with the pixel's own id, so silhouettes do not bend
-    the normal of the surface at their edge; a pixel with no such neighbour faces the camera.
+    -(z + (u - cx) z_u + (v - cy) z_v)). Each derivative is the smaller (in magnitude) of the
+    forward and backward difference, so a depth jump at a silhouette on one side does not bend the
+    normal of the surface at its edge.
     """
     h, w = depth.shape
-    z_all, id_all = depth.ravel(), ids.ravel()
-    flat = rows.astype(np.intp) * w + cols
-    z, own = z_all[flat], id_all[flat]
+    padded = np.zeros((h + 2, w + 2), np.float32)  # a border of no return: its jump is never the smaller
+    padded[1:-1, 1:-1] = depth
+    z_all = padded.ravel()
+    flat = (rows.astype(np.intp) + 1) * (w + 2) + (cols + 1)
+    z = z_all[flat]
 
-    def derivative(step: int, has_next: np.ndarray, has_prev: np.ndarray) -> np.ndarray:
-        nxt, prv = np.where(has_next, flat + step, flat), np.where(has_prev, flat - step, flat)
-        a, b = z_all[nxt] - z, z - z_all[prv]
-        ok_a, ok_b = has_next & (id_all[nxt] == own), has_prev & (id_all[prv] == own)
-        use_a = ok_a & (~ok_b | (np.abs(a) < np.abs(b)))
-        return np.where(use_a, a, np.where(ok_b, b, np.float32(0)))
+    def derivative(step: int) -> np.ndarray:
+        a = z_all[flat + step] - z
+        b = z - z_all[flat - step]
+        return np.where(np.abs(b) < np.abs(a), b, a)
 
-    zu = derivative(1, cols < w - 1, cols > 0)
-    zv = derivative(w, rows < h - 1, rows > 0)
+    zu, zv = derivative(1), derivative(w + 2)
     u = cols.astype(np.float32) - np.float32(cx)
     v = rows.astype(np.float32) - np.float32(cy)
     n = np.stack([np.float32(fx) * zu, np.float32(fy) * zv, -(z + u * zu + v * zv)], 1)
-    n /= np.maximum(np.sqrt((n * n).sum(1, keepdims=True)), np.float32(1e-12))
+    n *= 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), np.float32(1e-12))[:, None]
     return n
 
 

@@ -8,8 +8,8 @@ floor: ``simgen.appearance.SURFACE_*``), which the colour shading reads.
 
 Render cost: one rasterised pass per view. The amodal pixel count of each object (for the visible
 fraction) is not rendered: it is the object's visible pixels plus those pixels inside its projected
-box that show another object and whose ray, cast against the object alone
-(``open3d.t.geometry.RaycastingScene``), hits it behind that occluder. Compared with rendering each
+box that show another object nearer than the box's far side and whose ray, cast against the
+object alone (``open3d.t.geometry.RaycastingScene``, any-hit), hits it behind that occluder. Compared with rendering each
 object alone at full resolution (``amodal_method="exact"``, one pass per object) it misses only
 the pixels of an object hidden by the table or the floor (an object below the table top) and
 pixels whose centre lies on the object's silhouette edge, where ray and rasteriser may disagree:
@@ -202,7 +202,7 @@ class DepthRenderer:
                 )
                 view.amodal_pixels[inst] = int(np.count_nonzero(alone))
         elif amodal:
-            view.amodal_pixels = self._raycast_amodal(scene, camera_to_world, view.instance_ids)
+            view.amodal_pixels = self._raycast_amodal(scene, camera_to_world, view.instance_ids, view.depth)
         if appearance is not None:
             view.rgb = self._shade(scene, camera_to_world, view, appearance)
         return view
@@ -225,24 +225,31 @@ class DepthRenderer:
     def _rays(self, camera_to_world: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> o3d.core.Tensor:
         """(M, 6) float32 world-frame rays (origin, direction with unit z in the camera) through pixel centres."""
         k = self.intrinsics
-        d = np.stack([(cols - k.cx) / k.fx, (rows - k.cy) / k.fy, np.ones(len(rows))], 1) @ camera_to_world[:3, :3].T
-        o = np.broadcast_to(camera_to_world[:3, 3], d.shape)
-        return o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32))
+        rays = np.empty((len(rows), 6), np.float32)
+        rays[:, :3] = camera_to_world[:3, 3]
+        x = (cols - np.float32(k.cx)) * np.float32(1 / k.fx)
+        y = (rows - np.float32(k.cy)) * np.float32(1 / k.fy)
+        r = camera_to_world[:3, :3].astype(np.float32)
+        for j in range(3):
+            rays[:, 3 + j] = x * r[j, 0] + y * r[j, 1] + r[j, 2]
+        return o3d.core.Tensor(rays)
 
-    def _box(self, obj, world_to_cam: np.ndarray) -> tuple[int, int, int, int]:
-        """Pixel box (u0, v0, u1, v1), end-exclusive, holding the projection of the object's bounding box."""
+    def _box(self, obj, world_to_cam: np.ndarray) -> tuple[int, int, int, int, float]:
+        """Pixel box (u0, v0, u1, v1), end-exclusive, holding the projection of the object's bounding
+        box, and the box's farthest camera z (m): nothing farther can hide the object."""
         k = self.intrinsics
         lo, hi = np.asarray(obj.asset.mesh.bounds) * obj.scale
         corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         cam = (world_to_cam @ obj.nocs_to_world @ corners.T)[:3]
         if np.any(cam[2] <= 1e-6):  # the box reaches behind the camera: search the whole image
-            return 0, 0, k.width, k.height
+            return 0, 0, k.width, k.height, float("inf")
         u, v = k.fx * cam[0] / cam[2] + k.cx, k.fy * cam[1] / cam[2] + k.cy
         u0, v0 = max(int(np.floor(u.min())), 0), max(int(np.floor(v.min())), 0)
         u1, v1 = min(int(np.ceil(u.max())) + 1, k.width), min(int(np.ceil(v.max())) + 1, k.height)
-        return u0, v0, max(u0, u1), max(v0, v1)
+        return u0, v0, max(u0, u1), max(v0, v1), float(cam[2].max())
 
-    def _raycast_amodal(self, scene: Scene, camera_to_world: np.ndarray, ids: np.ndarray) -> dict[int, int]:
+    def _raycast_amodal(self, scene: Scene, camera_to_world: np.ndarray, ids: np.ndarray,
+                        depth: np.ndarray) -> dict[int, int]:
         """Instance id -> unoccluded pixel count: visible pixels + occluded pixels found by rays."""
         scenes = self._object_ray_scenes(scene)
         world_to_cam = invert(camera_to_world)
@@ -250,9 +257,10 @@ class DepthRenderer:
         out = {}
         for obj in scene.objects:
             inst = obj.instance_id
-            u0, v0, u1, v1 = self._box(obj, world_to_cam)
+            u0, v0, u1, v1, far = self._box(obj, world_to_cam)
             crop = ids[v0:v1, u0:u1]
-            rows, cols = np.nonzero((crop > 0) & (crop != inst))  # pixels showing another object
+            # pixels showing another object nearer than the object's far side (only those can hide it)
+            rows, cols = np.nonzero((crop > 0) & (crop != inst) & (depth[v0:v1, u0:u1] < far))
             hidden = 0
             if len(rows):
                 hit = scenes[inst].test_occlusions(self._rays(camera_to_world, rows + v0, cols + u0)).numpy()
@@ -280,7 +288,7 @@ class DepthRenderer:
             order = np.argsort(pixel_ids, kind="stable")  # one contiguous run of pixels per instance
             flat, pixel_ids = flat[order], pixel_ids[order]
             rows, cols = np.divmod(flat, w)
-            normals = colour.depth_normals(view.depth, ids, rows, cols, k.fx, k.fy, k.cx, k.cy)
+            normals = colour.depth_normals(view.depth, rows, cols, k.fx, k.fy, k.cx, k.cy)
             albedo = np.empty((len(flat), 3), np.float32)
             world_to_cam = invert(camera_to_world)
             for obj in scene.objects:

@@ -234,6 +234,10 @@ def test_appearance_section_is_typed_and_checked():
         SceneGenerator(coloured(tiny("tabletop")), None, 0, renderer="tiny")
 
 
+def TINY_PLAIN(config):
+    return dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, colour_channels=0))
+
+
 def test_a_colour_model_estimates_on_colour_data_and_refuses_data_without(colour_runs, tmp_path):
     from selfsrpe.data.batching import view_batch
     from selfsrpe.estimators.network import NetworkEstimator
@@ -272,5 +276,19 @@ def test_a_colour_model_estimates_on_colour_data_and_refuses_data_without(colour
     pool = ObservedPool([colour_runs["on1"]], progress=False)
     assert all(x.colours is not None and x.colours.shape == x.points.shape for x in pool.instances)
     check_pool_colours(pool, config)
+    # a training step's batch carries colours: observed slots their points', self-renders borrowed ones
+    from selfsrpe.training.batches import build_step_batch
+    from selfsrpe.training.config import RenderConfig
+    from selfsrpe.training.self_render import PriorRenderer
+
+    renderer = PriorRenderer(pool.priors, RenderConfig())
+    step = build_step_batch(pool, renderer, config, 0, "pretrain", 0, 2, [0, 1, 2, 3])
+    plain_step = build_step_batch(pool, renderer, TINY_PLAIN(config), 0, "pretrain", 0, 2, [0, 1, 2, 3])
+    assert step.batch.colours.shape == step.batch.points.shape[:2] + (3,) and plain_step.batch.colours is None
+    assert torch.equal(step.batch.points, plain_step.batch.points)  # colours change no other draw
+    known = {tuple(c) for x in pool.instances for c in np.round(x.colours * 255).astype(int)}
+    for row in range(4):
+        got = {tuple(c) for c in np.round(step.batch.colours[row][step.batch.mask[row]].numpy() * 255).astype(int)}
+        assert got <= known
     with pytest.raises(ValueError, match="has no point colours"):
         check_pool_colours(ObservedPool([colour_runs["off"]], progress=False), config)

@@ -106,7 +106,7 @@ def test_observations_carry_no_ground_truth(clean_dataset):
                 continue
             assert not any(f in name for f in FORBIDDEN), f"{path.name}: key {key!r} looks like ground truth"
     allowed = {"num_views", "depth", "intrinsics", "camera_to_world", "instance_mask", "instance_ids", "categories",
-               "points", "normals", "visible_pixels", "bbox_2d"}
+               "points", "normals", "visible_pixels", "bbox_2d", "rgb", "point_rgb"}  # colour: scenes/tabletop.yaml
     keys = {k.split("/")[-1] for k in read_npz(layout.observation_path(clean_dataset, 0))}
     assert keys <= allowed, f"unexpected observation keys {keys - allowed}"
 
