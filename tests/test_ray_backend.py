@@ -7,6 +7,7 @@ function ``generate_dataset`` uses to start its own, and ``generate_dataset`` th
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import socket
 from pathlib import Path
@@ -22,6 +23,7 @@ from simgen.generate import generate_dataset
 
 SEED = 23
 SCENES = 3
+_DRIVER_ENV = dict(os.environ)
 
 
 def _free_port() -> int:
@@ -59,6 +61,22 @@ def ray_session():
     assert session.owned and session.cluster_cpus == 2
     yield session
     session.close()
+
+
+def test_workers_run_single_threaded_with_the_drivers_gl_platform(ray_session):
+    import ray
+
+    from simgen.ray_backend import worker_env_vars
+
+    @ray.remote(num_cpus=1)
+    def environment():
+        return {k: os.environ.get(k) for k in ("LP_NUM_THREADS", "OMP_NUM_THREADS", "PYOPENGL_PLATFORM")}
+
+    assert ray.get(environment.remote()) == {"LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYOPENGL_PLATFORM": "egl"}
+    assert worker_env_vars()["PYOPENGL_PLATFORM"] == os.environ["PYOPENGL_PLATFORM"] == "egl"  # conftest sets it
+    # The local instance inherited them at its start; the driver's own environment is as it was.
+    assert {k: os.environ.get(k) for k in ("LP_NUM_THREADS", "OMP_NUM_THREADS")} == \
+        {k: _DRIVER_ENV.get(k) for k in ("LP_NUM_THREADS", "OMP_NUM_THREADS")}
 
 
 @pytest.fixture(scope="module")
