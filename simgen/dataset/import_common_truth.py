@@ -15,18 +15,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.dataset.ground_truth_reader import AssetGroundTruth
+from simgen.pipeline import symmetry_label  # noqa: F401  (re-exported: the one definition, for the importers)
 from simgen.recipe import ObservationConfig
 
 DENSE_POINTS = ObservationConfig.gt_dense_points
-
-
-def symmetry_label(category: str) -> str:
-    """As ``simgen.pipeline.symmetry_label``: 'y', 'y_unless_handle_visible' (mug) or 'none'."""
-    if category in Y_SYMMETRIC_CATEGORIES:
-        return "y"
-    return "y_unless_handle_visible" if category == "mug" else "none"
 
 
 def split_similarity(sR: np.ndarray, where: str) -> tuple[np.ndarray, float]:

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simgen import CATEGORIES
 from simgen.camera import REAL275_CX, REAL275_CY, REAL275_FX, REAL275_FY
 from simgen.dataset.import_common import (
     FrameRef,
@@ -48,7 +49,7 @@ from simgen.dataset.import_common import (
 )
 
 #: NOCS class ids (index = id; 0 is the background / distractor class).
-NOCS_CLASSES = ("BG", "bottle", "bowl", "camera", "can", "laptop", "mug")
+NOCS_CLASSES = ("BG", *CATEGORIES)  # 1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug
 REAL275_K = np.array([[REAL275_FX, 0, REAL275_CX], [0, REAL275_FY, REAL275_CY], [0, 0, 1]], dtype=np.float32)
 CAMERA25_K = np.array([[577.5, 0, 319.5], [0, 577.5, 239.5], [0, 0, 1]], dtype=np.float32)
 BACKGROUND = 255
@@ -173,6 +174,11 @@ class NocsObservationReader(ImportedObservations):
         sidecar_path = find_sidecar(self.split)
         sidecar = None if sidecar_path is None else read_sidecar(sidecar_path, _sidecar_key)
         frames = frames_without_sidecar(keys) if sidecar is None else frames_from_sidecar(keys, sidecar, _default_scene_view)
+        class_ids = (sidecar.raw.get("class_ids") if sidecar is not None else None) or {}
+        wrong = {c: i for c, i in class_ids.items() if not (0 < int(i) < len(NOCS_CLASSES) and NOCS_CLASSES[int(i)] == c)}
+        if wrong:
+            raise ValueError(f"{sidecar.path}: class_ids {wrong} differ from NOCS's "
+                             f"({', '.join(f'{i} {c}' for i, c in enumerate(NOCS_CLASSES) if i)})")
         categories = (sidecar and sidecar.categories) or nocs_default_categories()
         self._extrinsics_warned = False
         super().__init__(root, frames, sidecar, seed, categories)
