@@ -204,6 +204,40 @@ def test_oracle_scores_perfect_on_an_imported_nocs_dataset(nocs_root, tmp_path):
         assert metrics["mean"][key] == pytest.approx(100.0)  # percent
 
 
+def test_camera25_layout_folders_meta_depth_encoding_and_models(tmp_path):
+    """CAMERA25 as published: val/NNNNN/ folders, four-word meta lines (synset, model id), the
+    3-channel depth encoding of dataset.py (BGR[1] * 256 + BGR[2]), results_val_* pickles and
+    ShapeNet models under obj_models/val/<synset>/<id>/model.obj (z flipped, as NOCS loads them)."""
+    d = tmp_path / "CAMERA" / "val" / "00007"
+    d.mkdir(parents=True)
+    depth_mm, mask = frame_images(shift=0)
+    Image.fromarray(np.stack([(depth_mm % 256).astype(np.uint8), (depth_mm // 256).astype(np.uint8),
+                              np.zeros_like(depth_mm, np.uint8)], -1)).save(d / "0002_depth.png")  # RGB: R low, G high
+    Image.fromarray(np.where(mask == 0, 255, mask).astype(np.uint8)).save(d / "0002_mask.png")  # greyscale
+    (d / "0002_meta.txt").write_text("".join(f"{i} {c} 0{c}000000 model{i}\n" for i, (c, _) in INSTANCES.items()))
+    (tmp_path / "CAMERA" / "gts" / "val").mkdir(parents=True)
+    with open(tmp_path / "CAMERA" / "gts" / "val" / "results_val_00007_0002.pkl", "wb") as f:
+        pickle.dump({"gt_class_ids": np.array([1, 6, 4]), "gt_RTs": np.stack([GT[i][0] for i in (1, 2, 4)]),
+                     "gt_scales": np.array([GT[i][1] for i in (1, 2, 4)]), "gt_handle_visibility": np.ones(3)}, f)
+    model = tmp_path / "CAMERA" / "obj_models" / "val" / "01000000" / "model1" / "model.obj"
+    model.parent.mkdir(parents=True)
+    wedge = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 2, 0], [0, 0, 3]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    wedge.export(model)
+    reader = open_observations(tmp_path / "CAMERA")
+    with pytest.warns(ImportedDatasetWarning):
+        view = reader.scene(0).views[0]
+    np.testing.assert_allclose(view.intrinsics, [[577.5, 0, 319.5], [0, 577.5, 239.5], [0, 0, 1]])
+    np.testing.assert_array_equal(view.depth, depth_mm.astype(np.float32) / np.float32(1000))
+    assert view.instance_ids.tolist() == [1, 2] and view.categories.tolist() == ["bottle", "mug"]
+    truth = open_ground_truth(tmp_path / "CAMERA")
+    gts = truth.view(0, 0)
+    assert [g.asset_id for g in gts] == ["01000000/model1", "06000000/model2", "04000000/model4"]
+    shape = truth.asset("01000000/model1").dense_points
+    top = 1.5 / np.sqrt(14)  # centred: z in [-top, top]; flipped, the base face (z = 0) is at +top, the apex at -top
+    assert np.mean(shape[:, 2] > top - 1e-4) > 0.05 and np.mean(shape[:, 2] < -top + 1e-2) < 0.01
+    np.testing.assert_allclose(truth.asset("01000000/model1").size, np.array([1, 2, 3]) / np.sqrt(14), atol=1e-6)
+
+
 def test_plane_extrinsics_need_a_plane():
     rng = np.random.default_rng(0)
     assert np.isnan(estimate_camera_to_world(np.zeros((H, W), np.float32), np.zeros((H, W), np.int32),
