@@ -64,9 +64,14 @@ def _render_cost(recipe, pool, seed, indices, repeats):
             pose = sample_camera_to_world(rng, cam.distance, cam.elevation, cam.azimuth, cam.look_at_jitter, np.zeros(3))
             appearance = draw_appearance(recipe.appearance, scene, appearance_rng(seed, index))
             r = gen.renderer
+
+            def fresh(**kw):  # as in the pipeline, whose one view per scene builds the ray-casting scenes
+                r._ray_key = None
+                return r.render(scene, pose, **kw)
+
             runs = {"bare_depth_pass": lambda: r.render(scene, pose),
-                    "render_stage_without_colour": lambda: r.render(scene, pose, amodal=True),
-                    "render_stage_with_colour": lambda: r.render(scene, pose, amodal=True, appearance=appearance),
+                    "render_stage_without_colour": lambda: fresh(amodal=True),
+                    "render_stage_with_colour": lambda: fresh(amodal=True, appearance=appearance),
                     "render_stage_exact_amodal": lambda: r.render(scene, pose, amodal=True, amodal_method="exact")}
             views = {}
             for name, run in runs.items():

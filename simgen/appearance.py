@@ -68,7 +68,7 @@ _ENCODE = np.round(255 * np.where(np.linspace(0, 1, _ENCODE_LEVELS) <= 0.0031308
 
 def linear_to_srgb8(c: np.ndarray) -> np.ndarray:
     """uint8 sRGB of linear values (clipped to [0, 1]), same shape."""
-    return _ENCODE[np.clip(np.asarray(c, np.float32) * (_ENCODE_LEVELS - 1) + 0.5, 0, _ENCODE_LEVELS - 1).astype(np.intp)]
+    return _ENCODE[np.clip(np.asarray(c, np.float32) * (_ENCODE_LEVELS - 1) + 0.5, 0, _ENCODE_LEVELS - 1).astype(np.int32)]
 
 
 def _hsv(rng: np.random.Generator, r: HSVRange) -> np.ndarray:
@@ -187,20 +187,20 @@ def texture_mix(material: Material, p_nocs: np.ndarray) -> np.ndarray:
     return np.zeros(len(q), np.float32)
 
 
-def depth_normals(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray,
-                  fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
-    """(M, 3) float32 unit camera-frame normals (facing the camera) at pixels (rows, cols) of a z-depth image.
+def depth_irradiance(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray, fx: float, fy: float, cx: float,
+                     cy: float, appearance: SceneAppearance, world_to_cam_rot: np.ndarray) -> np.ndarray:
+    """(M,) float32 irradiance (ambient + lights) at pixels (rows, cols) of a z-depth image.
 
-    With z(u, v) and pinhole intrinsics, the normal is proportional to (fx z_u, fy z_v,
-    -(z + (u - cx) z_u + (v - cy) z_v)). Each derivative is the smaller (in magnitude) of the
-    forward and backward difference, so a depth jump at a silhouette on one side does not bend the
-    normal of the surface at its edge.
+    The surface normal comes from the depth: with z(u, v) and pinhole intrinsics it is
+    proportional to (fx z_u, fy z_v, -(z + (u - cx) z_u + (v - cy) z_v)) (facing the camera). Each
+    derivative is the smaller (in magnitude) of the forward and backward difference, so a depth
+    jump at a silhouette on one side does not bend the normal of the surface at its edge.
     """
     h, w = depth.shape
     padded = np.zeros((h + 2, w + 2), np.float32)  # a border of no return: its jump is never the smaller
     padded[1:-1, 1:-1] = depth
     z_all = padded.ravel()
-    flat = (rows.astype(np.intp) + 1) * (w + 2) + (cols + 1)
+    flat = rows.astype(np.int32) * np.int32(w + 2) + (cols.astype(np.int32) + np.int32(w + 3))  # (row + 1, col + 1)
     z = z_all[flat]
 
     def derivative(step: int) -> np.ndarray:
@@ -209,11 +209,13 @@ def depth_normals(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray,
         return np.where(np.abs(b) < np.abs(a), b, a)
 
     zu, zv = derivative(1), derivative(w + 2)
-    u = cols.astype(np.float32) - np.float32(cx)
-    v = rows.astype(np.float32) - np.float32(cy)
-    n = np.stack([np.float32(fx) * zu, np.float32(fy) * zv, -(z + u * zu + v * zv)], 1)
-    n *= 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), np.float32(1e-12))[:, None]
-    return n
+    nx, ny = np.float32(fx) * zu, np.float32(fy) * zv
+    nz = -(z + (cols.astype(np.float32) - np.float32(cx)) * zu + (rows.astype(np.float32) - np.float32(cy)) * zv)
+    inverse_norm = 1.0 / np.maximum(np.sqrt(nx * nx + ny * ny + nz * nz), np.float32(1e-12))
+    irradiance = np.full(len(z), appearance.ambient, np.float32)
+    for d, i in zip((appearance.light_directions @ world_to_cam_rot.T).astype(np.float32), appearance.light_intensities):
+        irradiance += np.maximum(nx * d[0] + ny * d[1] + nz * d[2], 0) * (inverse_norm * np.float32(i))
+    return irradiance
 
 
 def pack_rgb(rgb: np.ndarray) -> np.ndarray:

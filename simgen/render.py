@@ -209,18 +209,18 @@ class DepthRenderer:
 
     # -- ray casting: amodal counts and the triangles under pixels ---------------------------------
 
-    def _object_ray_scenes(self, scene: Scene) -> dict[int, o3d.t.geometry.RaycastingScene]:
-        """One ray-casting scene per object (world frame), built once per scene layout."""
+    def _ray_scene(self, scene: Scene, obj) -> o3d.t.geometry.RaycastingScene:
+        """The object alone as a ray-casting scene (world frame), built when first asked for and
+        kept while the scene's layout stays the same (across its views)."""
         key = (scene.scene_index, tuple((o.instance_id, o.asset.asset_id, o.nocs_to_world.tobytes()) for o in scene.objects))
         if key != self._ray_key:
-            self._ray_scenes = {}
-            for obj in scene.objects:
-                rs = o3d.t.geometry.RaycastingScene()
-                rs.add_triangles(o3d.core.Tensor(obj.metric_vertices_world().astype(np.float32)),
-                                 o3d.core.Tensor(np.asarray(obj.asset.mesh.faces, dtype=np.uint32)))
-                self._ray_scenes[obj.instance_id] = rs
-            self._ray_key = key
-        return self._ray_scenes
+            self._ray_scenes, self._ray_key = {}, key
+        rs = self._ray_scenes.get(obj.instance_id)
+        if rs is None:
+            rs = self._ray_scenes[obj.instance_id] = o3d.t.geometry.RaycastingScene()
+            rs.add_triangles(o3d.core.Tensor(obj.metric_vertices_world().astype(np.float32)),
+                             o3d.core.Tensor(np.asarray(obj.asset.mesh.faces, dtype=np.uint32)))
+        return rs
 
     def _rays(self, camera_to_world: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> o3d.core.Tensor:
         """(M, 6) float32 world-frame rays (origin, direction with unit z in the camera) through pixel centres."""
@@ -251,7 +251,6 @@ class DepthRenderer:
     def _raycast_amodal(self, scene: Scene, camera_to_world: np.ndarray, ids: np.ndarray,
                         depth: np.ndarray) -> dict[int, int]:
         """Instance id -> unoccluded pixel count: visible pixels + occluded pixels found by rays."""
-        scenes = self._object_ray_scenes(scene)
         world_to_cam = invert(camera_to_world)
         visible = np.bincount(ids.ravel(), minlength=256)
         out = {}
@@ -263,7 +262,7 @@ class DepthRenderer:
             rows, cols = np.nonzero((crop > 0) & (crop != inst) & (depth[v0:v1, u0:u1] < far))
             hidden = 0
             if len(rows):
-                hit = scenes[inst].test_occlusions(self._rays(camera_to_world, rows + v0, cols + u0)).numpy()
+                hit = self._ray_scene(scene, obj).test_occlusions(self._rays(camera_to_world, rows + v0, cols + u0)).numpy()
                 hidden = int(np.count_nonzero(hit))
             out[inst] = int(visible[inst]) + hidden
         return out
@@ -280,16 +279,18 @@ class DepthRenderer:
         k = self.intrinsics
         h, w = view.depth.shape
         world_to_cam_rot = camera_to_world[:3, :3].T
-        image = colour.pack_rgb(colour.surface_lut(appearance, world_to_cam_rot))[view.surface_ids]  # (H, W) uint32
+        image = np.take(colour.pack_rgb(colour.surface_lut(appearance, world_to_cam_rot)), view.surface_ids)  # (H, W) uint32
         ids = view.instance_ids
-        flat = np.flatnonzero(ids.ravel())
+        flat = np.flatnonzero(ids.ravel()).astype(np.int32)
         if len(flat):
             pixel_ids = ids.ravel()[flat].astype(np.uint8)
             order = np.argsort(pixel_ids, kind="stable")  # one contiguous run of pixels per instance
             flat, pixel_ids = flat[order], pixel_ids[order]
-            rows, cols = np.divmod(flat, w)
-            normals = colour.depth_normals(view.depth, rows, cols, k.fx, k.fy, k.cx, k.cy)
-            albedo = np.empty((len(flat), 3), np.float32)
+            rows = flat // np.int32(w)
+            cols = flat - rows * np.int32(w)
+            irradiance = colour.depth_irradiance(view.depth, rows, cols, k.fx, k.fy, k.cx, k.cy, appearance,
+                                                 world_to_cam_rot)[:, None]
+            image_flat = image.ravel()
             world_to_cam = invert(camera_to_world)
             for obj in scene.objects:
                 a, b = np.searchsorted(pixel_ids, [obj.instance_id, obj.instance_id + 1])
@@ -298,9 +299,9 @@ class DepthRenderer:
                 m = appearance.materials[obj.instance_id]
                 own = obj.asset.corner_colours if m.mesh_colours else None
                 if own is not None:
-                    albedo[a:b] = self._mesh_colours(scene, obj, camera_to_world, rows[a:b], cols[a:b], own, m.base)
+                    albedo = self._mesh_colours(scene, obj, camera_to_world, rows[a:b], cols[a:b], own, m.base)
                 elif m.texture == "none":
-                    albedo[a:b] = m.base
+                    albedo = m.base
                 else:
                     z = view.depth.ravel()[flat[a:b]]
                     p_cam = np.stack([(cols[a:b] - np.float32(k.cx)) * np.float32(1 / k.fx) * z,
@@ -308,14 +309,16 @@ class DepthRenderer:
                     to_cam = world_to_cam @ obj.nocs_to_world
                     p_nocs = colour.dot3(p_cam - to_cam[:3, 3].astype(np.float32), to_cam[:3, :3] / obj.scale)
                     t = colour.texture_mix(m, p_nocs)[:, None]
-                    albedo[a:b] = m.base + t * (m.second - m.base)
-            shaded = colour.linear_to_srgb8(colour.lambert(albedo, normals, appearance, world_to_cam_rot))
-            image.ravel()[flat] = colour.pack_rgb(shaded)
-        return np.ascontiguousarray(image.view(np.uint8).reshape(h, w, 4)[..., :3])
+                    albedo = m.base + t * (m.second - m.base)
+                image_flat[flat[a:b]] = colour.pack_rgb(colour.linear_to_srgb8(albedo * irradiance[a:b]))
+        packed = image.ravel()
+        rgb = np.empty((h * w, 3), np.uint8)
+        rgb[:, 0], rgb[:, 1], rgb[:, 2] = packed, packed >> 8, packed >> 16  # (uint8 assignment keeps the low byte)
+        return rgb.reshape(h, w, 3)
 
     def _mesh_colours(self, scene, obj, camera_to_world, rows, cols, corner_colours, fallback) -> np.ndarray:
         """(M, 3) linear albedo of an asset's own corner colours under the given pixels (ray cast)."""
-        hit = self._object_ray_scenes(scene)[obj.instance_id].cast_rays(self._rays(camera_to_world, rows, cols))
+        hit = self._ray_scene(scene, obj).cast_rays(self._rays(camera_to_world, rows, cols))
         face = hit["primitive_ids"].numpy().astype(np.int64)
         uv = hit["primitive_uvs"].numpy()
         ok = face < len(corner_colours)  # a miss (a ray grazing the silhouette) has an invalid id
