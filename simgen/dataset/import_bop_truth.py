@@ -27,7 +27,8 @@ import numpy as np
 
 from simgen.dataset.ground_truth_reader import AssetGroundTruth, InstanceGroundTruth
 from simgen.dataset.import_bop import BopObservationReader, load_json
-from simgen.dataset.import_common_truth import DENSE_POINTS, load_mesh, nocs_asset, symmetry_label
+from simgen.dataset.import_common_truth import DENSE_POINTS, load_mesh, nocs_asset
+from simgen.pipeline import symmetry_label
 
 
 class BopGroundTruthReader:

@@ -16,7 +16,6 @@ import numpy as np
 import trimesh
 
 from simgen.dataset.ground_truth_reader import AssetGroundTruth
-from simgen.pipeline import symmetry_label  # noqa: F401  (re-exported: the one definition, for the importers)
 from simgen.recipe import ObservationConfig
 
 DENSE_POINTS = ObservationConfig.gt_dense_points

@@ -36,8 +36,9 @@ import numpy as np
 
 from simgen.dataset.ground_truth_reader import AssetGroundTruth, InstanceGroundTruth
 from simgen.dataset.import_common import ImportedDatasetWarning
-from simgen.dataset.import_common_truth import DENSE_POINTS, load_mesh, nocs_asset, split_similarity, symmetry_label
+from simgen.dataset.import_common_truth import DENSE_POINTS, load_mesh, nocs_asset, split_similarity
 from simgen.dataset.import_nocs import NOCS_CLASSES, NocsObservationReader, read_nocs_mask
+from simgen.pipeline import symmetry_label
 
 _PICKLE_NAME = re.compile(r"_(scene_\d+|\d{5})_(\d{4})\.pkl$")
 _ALLOWED = {
