@@ -13,8 +13,8 @@ object alone (``open3d.t.geometry.RaycastingScene``, any-hit), hits it behind th
 object alone at full resolution (``amodal_method="exact"``, one pass per object) it misses only
 the pixels of an object hidden by the table or the floor (an object below the table top) and
 pixels whose centre lies on the object's silhouette edge, where ray and rasteriser may disagree:
-on 20 tabletop scenes the visible fraction differs by at most a few 1e-4 (see
-``scripts/bench_generation.py``, ``visible_fraction_error``).
+on 20 tabletop scenes (100 instances) the visible fraction differs by at most 6.2e-5, and 3
+instances by one amodal pixel (``scripts/bench_generation.py``, ``render_cost``).
 """
 
 from __future__ import annotations
