@@ -15,7 +15,7 @@ amodal counts against that exact method.
     .venv/bin/python scripts/bench_generation.py [--scenes 60] [--tiny-scenes 8] [--cost-scenes 20] [--ray]
 
 ``--ray`` adds ``ray_backend``: the Ray backend's throughput for 1 and 2 workers on the same
-scenes, beside the process backend's, and Ray's start-up times.
+scenes, timed alternately with the process backend, and Ray's start-up times.
 """
 
 from __future__ import annotations
@@ -128,38 +128,49 @@ def _throughput(recipe, pool, seed, out, workers, indices, renderer="pyrender"):
     return n / seconds, {k: v / n for k, v in stages.items()}
 
 
-def _ray_throughput(recipe, pool, seed, out, indices, process_rate: dict[int, float]) -> dict:
-    """``--ray``: scenes/s of the Ray backend for 1 and 2 workers over ``indices`` (the scenes the
-    process backend was timed on), steady state, on one local Ray instance with 2 CPUs.
+def _ray_throughput(recipe, pool, seed, out, indices, rounds: int = 3) -> dict:
+    """``--ray``: scenes/s of the Ray backend for 1 and 2 workers over ``indices``, steady state,
+    on one local Ray instance with 2 CPUs, next to the process backend on the same scenes.
 
-    Tasks return the files' bytes and the driver writes them, as ``simgen generate --backend ray``
-    does. Every worker process first makes warm-up scenes (its generator is then built and
-    cached). Also times Ray's start-up: the local instance (``ray.init``) and the first scene of
-    a fresh worker (imports, generator, one scene).
+    The two backends are timed alternately, ``rounds`` times each (process 1, Ray 1, process 2,
+    Ray 2, ...), and each rate is the total over its rounds: on a shared machine the load moves
+    between measurements taken minutes apart. Ray tasks return the files' bytes and the driver
+    writes them, as ``simgen generate --backend ray`` does. Every Ray worker process first makes
+    warm-up scenes (its generator is then built and cached). Also times Ray's start-up: the
+    local instance (``ray.init``) and the first scene of fresh workers (imports, generator, one
+    scene).
     """
     from simgen import ray_backend
 
     t0 = time.perf_counter()
     session = ray_backend.connect(2, None)
     start_s = time.perf_counter() - t0
+    seconds = collections.Counter()
     try:
         job = ray_backend.ship(recipe, pool, seed, None)
         record: dict = {}
         list(ray_backend.scene_results(session, job, out, range(30_000, 30_004), 2, record))  # warm-up, both processes
-        rates = {}
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            n = sum(1 for _ in ray_backend.scene_results(session, job, out, indices, workers))
-            rates[workers] = n / (time.perf_counter() - t0)
+        for _ in range(rounds):
+            for workers in (1, 2):
+                rate, _ = _throughput(recipe, pool, seed, out, workers, indices)
+                seconds["process", workers] += len(indices) / rate
+                t0 = time.perf_counter()
+                n = sum(1 for _ in ray_backend.scene_results(session, job, out, indices, workers))
+                seconds["ray", workers] += time.perf_counter() - t0
+                assert n == len(indices)
     finally:
         session.close()
+    rate = {key: rounds * len(indices) / s for key, s in seconds.items()}
     return {
         "scenes": len(indices),
-        "scenes_per_s_1_worker": round(rates[1], 3),
-        "scenes_per_s_2_workers": round(rates[2], 3),
-        "speedup_2_workers": round(rates[2] / rates[1], 3),
-        "over_process_backend_1_worker": round(rates[1] / process_rate[1], 3),
-        "over_process_backend_2_workers": round(rates[2] / process_rate[2], 3),
+        "rounds": rounds,
+        "scenes_per_s_1_worker": round(rate["ray", 1], 3),
+        "scenes_per_s_2_workers": round(rate["ray", 2], 3),
+        "speedup_2_workers": round(rate["ray", 2] / rate["ray", 1], 3),
+        "process_backend_scenes_per_s_1_worker": round(rate["process", 1], 3),
+        "process_backend_scenes_per_s_2_workers": round(rate["process", 2], 3),
+        "over_process_backend_1_worker": round(rate["ray", 1] / rate["process", 1], 3),
+        "over_process_backend_2_workers": round(rate["ray", 2] / rate["process", 2], 3),
         "ray_init_s": round(start_s, 2),
         "first_scene_of_fresh_workers_s": record["first_scene_seconds"],
         "worker_processes": len(record["workers_seen"]),
@@ -174,6 +185,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="runs per scene in the render-cost measurement (best kept)")
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--ray", action="store_true", help="also time the Ray backend (1 and 2 workers) on the same scenes")
+    parser.add_argument("--ray-rounds", type=int, default=3, help="--ray: alternate rounds of each backend")
     args = parser.parse_args()
     load_before = os.getloadavg()
 
@@ -193,7 +205,7 @@ def main() -> None:
         colour_rate, stages_colour = _throughput(with_colour(recipe, True), pool, args.seed, out, 1, tiny_idx)
         tiny, stages_tiny = _throughput(with_colour(recipe, False), pool, args.seed, out, 1, tiny_idx, renderer="tiny")
         cost_ms, amodal_accuracy = _render_cost(recipe, pool, args.seed, list(range(args.cost_scenes)), args.repeats)
-        ray_result = _ray_throughput(recipe, pool, args.seed, out, indices, {1: one, 2: two}) if args.ray else None
+        ray_result = _ray_throughput(recipe, pool, args.seed, out, indices, args.ray_rounds) if args.ray else None
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, no GPU (Mesa llvmpipe via EGL)",
         "recipe": "scenes/tabletop.yaml, 640x480, 1 view",

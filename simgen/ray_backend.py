@@ -55,7 +55,7 @@ from simgen.dataset import layout
 from simgen.dataset.npz import npz_bytes, write_bytes_atomic
 from simgen.recipe import Recipe
 
-#: Environment of every worker process (the job's ``runtime_env``).
+#: Environment of every scene worker process (with ``PYOPENGL_PLATFORM``, see ``worker_env_vars``).
 WORKER_ENV_VARS = {"LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 #: Seconds to wait for a TCP answer from ``--address`` before calling it unreachable (Ray itself
 #: would retry for minutes).
@@ -153,9 +153,10 @@ def connect(workers: int, address: str | None) -> RaySession:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         quiet = {"logging_level": logging.WARNING, "log_to_driver": True}
         if address is None:
-            # The raylet and the worker processes it pre-starts inherit this environment.
+            # The raylet and the worker processes it pre-starts inherit this environment;
+            # "local": a new instance even where RAY_ADDRESS names a cluster.
             with _environment(worker_env_vars()):
-                ray.init(num_cpus=workers, include_dashboard=False, **quiet)
+                ray.init(address="local", num_cpus=workers, include_dashboard=False, **quiet)
         else:
             try:
                 ray.init(address=address, runtime_env={"env_vars": worker_env_vars()}, **quiet)
