@@ -39,6 +39,8 @@ from simgen.scene import Scene
 #: Stream tag of the appearance generator (far above any view index, so it never meets a view's stream).
 APPEARANCE_STREAM = 0xC0105
 TEXTURES = ("none", "stripes", "checker", "noise")
+#: Textures whose second-colour weight is 0 or 1 (no blend).
+TWO_COLOUR_TEXTURES = ("stripes", "checker")
 #: Side of the periodic value-noise lattice (``noise`` texture).
 NOISE_LATTICE = 8
 

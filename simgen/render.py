@@ -116,6 +116,8 @@ class RenderedView:
 
 
 AMODAL_METHODS = ("raycast", "exact")
+#: Irradiance steps of the shading tables of flat colours (see ``DepthRenderer._shade``).
+SHADE_LEVELS = 4096
 
 
 class DepthRenderer:
@@ -289,7 +291,12 @@ class DepthRenderer:
             rows = flat // np.int32(w)
             cols = flat - rows * np.int32(w)
             irradiance = colour.depth_irradiance(view.depth, rows, cols, k.fx, k.fy, k.cx, k.cy, appearance,
-                                                 world_to_cam_rot)[:, None]
+                                                 world_to_cam_rot)
+            # A flat colour (and each colour of a two-colour texture) shades through a table of the
+            # irradiance quantised to SHADE_LEVELS steps (at most one sRGB code off, in the darkest tones).
+            step = max(float(irradiance.max()), 1e-6) / (SHADE_LEVELS - 1)
+            level = (irradiance * np.float32(1 / step) + np.float32(0.5)).astype(np.int32)
+            ramp = (np.arange(SHADE_LEVELS + 1, dtype=np.float32) * np.float32(step))[:, None]  # +1: rounding up at the top
             image_flat = image.ravel()
             world_to_cam = invert(camera_to_world)
             for obj in scene.objects:
@@ -300,17 +307,24 @@ class DepthRenderer:
                 own = obj.asset.corner_colours if m.mesh_colours else None
                 if own is not None:
                     albedo = self._mesh_colours(scene, obj, camera_to_world, rows[a:b], cols[a:b], own, m.base)
-                elif m.texture == "none":
-                    albedo = m.base
+                    image_flat[flat[a:b]] = colour.pack_rgb(colour.linear_to_srgb8(albedo * irradiance[a:b, None]))
+                    continue
+                table = colour.pack_rgb(colour.linear_to_srgb8(ramp * m.base))
+                if m.texture == "none":
+                    image_flat[flat[a:b]] = table[level[a:b]]
+                    continue
+                z = view.depth.ravel()[flat[a:b]]
+                p_cam = np.stack([(cols[a:b] - np.float32(k.cx)) * np.float32(1 / k.fx) * z,
+                                  (rows[a:b] - np.float32(k.cy)) * np.float32(1 / k.fy) * z, z], 1)
+                to_cam = world_to_cam @ obj.nocs_to_world
+                p_nocs = colour.dot3(p_cam - to_cam[:3, 3].astype(np.float32), to_cam[:3, :3] / obj.scale)
+                t = colour.texture_mix(m, p_nocs)
+                if m.texture in colour.TWO_COLOUR_TEXTURES:  # t is 0 or 1
+                    second = colour.pack_rgb(colour.linear_to_srgb8(ramp * m.second))
+                    image_flat[flat[a:b]] = np.where(t > 0.5, second[level[a:b]], table[level[a:b]])
                 else:
-                    z = view.depth.ravel()[flat[a:b]]
-                    p_cam = np.stack([(cols[a:b] - np.float32(k.cx)) * np.float32(1 / k.fx) * z,
-                                      (rows[a:b] - np.float32(k.cy)) * np.float32(1 / k.fy) * z, z], 1)
-                    to_cam = world_to_cam @ obj.nocs_to_world
-                    p_nocs = colour.dot3(p_cam - to_cam[:3, 3].astype(np.float32), to_cam[:3, :3] / obj.scale)
-                    t = colour.texture_mix(m, p_nocs)[:, None]
-                    albedo = m.base + t * (m.second - m.base)
-                image_flat[flat[a:b]] = colour.pack_rgb(colour.linear_to_srgb8(albedo * irradiance[a:b]))
+                    albedo = m.base + t[:, None] * (m.second - m.base)
+                    image_flat[flat[a:b]] = colour.pack_rgb(colour.linear_to_srgb8(albedo * irradiance[a:b, None]))
         packed = image.ravel()
         rgb = np.empty((h * w, 3), np.uint8)
         rgb[:, 0], rgb[:, 1], rgb[:, 2] = packed, packed >> 8, packed >> 16  # (uint8 assignment keeps the low byte)
