@@ -1,10 +1,13 @@
 """Copy a finished run's model into checkpoints/ with its inference settings, config, log and curves.
 
     python scripts/ship_checkpoint.py --run out/ref1 --name selfsrpe_tabletop [--refinement-steps 30] [--pose-shape prior]
+        [--refinement-learning-rate 0.05] [--shape-weight 0.25]
 
-Writes checkpoints/NAME.pt (the run's model.pt with ModelConfig.refinement.steps and pose_shape set
-as given: the inference settings the results table used) and checkpoints/NAME/ (config.yaml,
-log.jsonl, loss_curves.png of the run, and settings.json saying what was changed).
+Writes checkpoints/NAME.pt (the run's model.pt with ModelConfig.refinement steps and learning rate,
+score.shape_weight and pose_shape set as given: the inference settings the results table used) and
+checkpoints/NAME/ (config.yaml, log.jsonl, loss_curves.png of the run, and settings.json saying what
+was changed). ``--run`` may also name a shipped ``.pt`` to change its inference settings only: the
+folder's training files are kept and settings.json records the new overrides over the old ones.
 """
 
 from __future__ import annotations
@@ -28,24 +31,41 @@ def main(argv=None) -> int:
     parser.add_argument("--name", required=True)
     parser.add_argument("--refinement-steps", type=int)
     parser.add_argument("--pose-shape", choices=("reconstruction", "prior"))
+    parser.add_argument("--refinement-learning-rate", type=float)
+    parser.add_argument("--shape-weight", type=float, help="score.shape_weight (selfsrpe/model/pose_score.py)")
     args = parser.parse_args(argv)
     run = Path(args.run)
-    model, extra = load_checkpoint(run / "model.pt")
+    retune = run.suffix == ".pt"
+    model, extra = load_checkpoint(run if retune else run / "model.pt")
     cfg = model.config
+    refinement = cfg.refinement
     if args.refinement_steps is not None:
-        cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(cfg.refinement, steps=args.refinement_steps))
+        refinement = dataclasses.replace(refinement, steps=args.refinement_steps)
+    if args.refinement_learning_rate is not None:
+        refinement = dataclasses.replace(refinement, learning_rate=args.refinement_learning_rate)
+    cfg = dataclasses.replace(cfg, refinement=refinement)  # validated by RefinementConfig
+    if args.shape_weight is not None:
+        cfg = dataclasses.replace(cfg, score=dataclasses.replace(cfg.score, shape_weight=args.shape_weight))
     if args.pose_shape is not None:
         cfg = dataclasses.replace(cfg, pose_shape=args.pose_shape)
     model.config = cfg
     out = REPO / "checkpoints"
-    path = save_checkpoint(model, out / f"{args.name}.pt", {**extra, "shipped_from": str(run)})
     folder = out / args.name
     folder.mkdir(parents=True, exist_ok=True)
-    for name in ("config.yaml", "log.jsonl", "loss_curves.png"):
-        shutil.copy2(run / name, folder / name)
-    (folder / "settings.json").write_text(json.dumps(
-        {"run": str(run), "inference_overrides": {"refinement.steps": args.refinement_steps,
-                                                  "pose_shape": args.pose_shape}}, indent=1))
+    overrides = {"refinement.steps": args.refinement_steps, "refinement.learning_rate": args.refinement_learning_rate,
+                 "score.shape_weight": args.shape_weight, "pose_shape": args.pose_shape}
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if retune:  # keep the training files and the run's name; later overrides win
+        settings = json.loads((folder / "settings.json").read_text())
+        settings["inference_overrides"] = {**settings.get("inference_overrides", {}), **overrides}
+        source = extra.get("shipped_from", str(run))
+    else:
+        for name in ("config.yaml", "log.jsonl", "loss_curves.png"):
+            shutil.copy2(run / name, folder / name)
+        settings = {"run": str(run), "inference_overrides": overrides}
+        source = str(run)
+    path = save_checkpoint(model, out / f"{args.name}.pt", {**extra, "shipped_from": source})
+    (folder / "settings.json").write_text(json.dumps(settings, indent=1))
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) and {folder}/")
     return 0
 

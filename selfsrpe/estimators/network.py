@@ -40,14 +40,18 @@ class NetworkEstimatorConfig:
 
     sampler: "fast" (DDIM, ``fast_steps``) or "full" (the T-step DDPM of Alg. 2). upright_weight:
     overrides the upright term of the checkpoint's selection score (``pose_score``); null keeps the
-    trained value, 0 turns it off (recipes that pile objects at random). refinement_steps and
-    pose_shape: override the checkpoint's ``ModelConfig.refinement.steps`` and ``pose_shape``
-    (null keeps them). seed: diffusion noise and point subsampling, per view.
+    trained value, 0 turns it off (recipes that pile objects at random). shape_weight: overrides
+    the score's ``shape_weight`` (``pose_score.ScoreConfig``). refinement_steps,
+    refinement_learning_rate and pose_shape: override the checkpoint's ``ModelConfig.refinement``
+    steps and learning rate and ``pose_shape``. Null keeps the checkpoint's value. seed: diffusion
+    noise and point subsampling, per view.
     """
 
     sampler: str = "fast"
     upright_weight: float | None = None
+    shape_weight: float | None = None
     refinement_steps: int | None = None
+    refinement_learning_rate: float | None = None
     pose_shape: str | None = None
     seed: int = 0
 
@@ -56,6 +60,10 @@ class NetworkEstimatorConfig:
             raise ConfigError(f"sampler: unknown {self.sampler!r}; accepted: fast, full")
         if self.upright_weight is not None and self.upright_weight < 0:
             raise ConfigError(f"upright_weight: must be >= 0 (or null), got {self.upright_weight}")
+        if self.shape_weight is not None and not self.shape_weight > 0:
+            raise ConfigError(f"shape_weight: must be > 0 (or null), got {self.shape_weight}")
+        if self.refinement_learning_rate is not None and not self.refinement_learning_rate > 0:
+            raise ConfigError(f"refinement_learning_rate: must be > 0 (or null), got {self.refinement_learning_rate}")
         if self.refinement_steps is not None and self.refinement_steps < 0:
             raise ConfigError(f"refinement_steps: must be >= 0 (or null), got {self.refinement_steps}")
         if self.pose_shape not in (None, "reconstruction", "prior"):
@@ -91,15 +99,22 @@ class NetworkEstimator(PerViewEstimator):
 
     @staticmethod
     def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0, upright_weight: float | None = None,
-                        refinement_steps: int | None = None, pose_shape: str | None = None) -> "NetworkEstimator":
+                        refinement_steps: int | None = None, pose_shape: str | None = None,
+                        shape_weight: float | None = None,
+                        refinement_learning_rate: float | None = None) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
         cfg = model.config
         if upright_weight is not None:
             cfg = dataclasses.replace(cfg, score=dataclasses.replace(cfg.score, upright_weight=float(upright_weight)))
+        if shape_weight is not None:
+            cfg = dataclasses.replace(cfg, score=dataclasses.replace(cfg.score, shape_weight=float(shape_weight)))
         if refinement_steps is not None:
             cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(cfg.refinement, steps=int(refinement_steps)))
+        if refinement_learning_rate is not None:
+            cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(
+                cfg.refinement, learning_rate=float(refinement_learning_rate)))
         if pose_shape is not None:
             cfg = dataclasses.replace(cfg, pose_shape=pose_shape)
         model.config = cfg

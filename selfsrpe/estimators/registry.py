@@ -17,10 +17,11 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
     (a ``.pt`` file from ``selfsrpe.model.checkpoint`` or a run folder holding ``model.pt``).
 
     ``config``: a YAML file of settings, for ``icp`` an ``IcpConfig``, for a checkpoint a
-    ``NetworkEstimatorConfig`` (sampler, upright_weight, seed) (any subset of the fields; unknown
-    keys are errors naming the file and the key). ``seed``, when given, overrides the
-    configuration's seed (default 0). ``data_format`` (oracle only): the dataset's layout, native,
-    nocs or bop (``simgen.dataset.formats``; detected when None).
+    ``NetworkEstimatorConfig`` (sampler, upright_weight, shape_weight, refinement settings,
+    pose_shape, seed) (any subset of the fields; unknown keys are errors naming the file and the
+    key). ``seed``, when given, overrides the configuration's seed (default 0). ``data_format``
+    (oracle only): the dataset's layout, native, nocs or bop (``simgen.dataset.formats``; detected
+    when None).
     """
     path = Path(name)
     if config is not None and name not in CONFIGURABLE and not path.exists():
@@ -49,6 +50,8 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
                                                 seed=settings.seed if seed is None else seed,
                                                 upright_weight=settings.upright_weight,
                                                 refinement_steps=settings.refinement_steps,
-                                                pose_shape=settings.pose_shape)
+                                                pose_shape=settings.pose_shape,
+                                                shape_weight=settings.shape_weight,
+                                                refinement_learning_rate=settings.refinement_learning_rate)
     raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
                      "or the folder of a run holding model.pt")

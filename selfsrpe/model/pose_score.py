@@ -43,6 +43,11 @@ class ScoreConfig:
     the observed cloud. grid_cells: z-buffer cells across the shape's bounding-box diagonal.
     depth_tolerance: a point within this fraction of the scale behind the front-most point of its
     cell still counts as visible. upright_weight: weight of the upright term (0 = off).
+    shape_weight: weight of the visible-shape -> observation term against the observation ->
+    visible-shape term (1 = the two means summed, as trained so far). Below 1 it charges less for
+    shape that sticks out where nothing was observed: with the category prior as the shape, the
+    prior's proportions differ from the instance's, and at full weight the free (R, t, s) optimum
+    shrinks the prior to about 0.9 of the true scale (docs/training.md, "Scale bias").
     """
 
     kind: str = "chamfer"
@@ -50,6 +55,7 @@ class ScoreConfig:
     grid_cells: int = 14
     depth_tolerance: float = 0.06
     upright_weight: float = 0.0
+    shape_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in SCORE_KINDS:
@@ -57,6 +63,8 @@ class ScoreConfig:
         if self.truncation <= 0 or self.grid_cells < 2 or self.depth_tolerance < 0 or self.upright_weight < 0:
             raise ConfigError(f"score: need truncation > 0, grid_cells >= 2, depth_tolerance >= 0 and "
                               f"upright_weight >= 0, got {self}")
+        if not self.shape_weight > 0:
+            raise ConfigError(f"score.shape_weight: need shape_weight > 0, got {self.shape_weight}")
 
 
 def up_in_camera(camera_to_world: torch.Tensor) -> torch.Tensor:
@@ -105,7 +113,7 @@ def visible_score(posed: torch.Tensor, scales: torch.Tensor, observed: torch.Ten
         rotations: (K, H, 3, 3) the hypotheses' rotations, needed by the upright term.
         up: (K, 3) world up in the camera frame, or None (no upright term).
     Returns:
-        mean_obs min_vis d^2 + mean_vis min_obs d^2 (d truncated, in RMS radii of the cloud)
+        mean_obs min_vis d^2 + shape_weight * mean_vis min_obs d^2 (d truncated, in RMS radii of the cloud)
         + upright_weight * (1 - y . up). Differentiable in ``posed`` and ``rotations`` (the
         visibility mask is held fixed).
     """
@@ -126,7 +134,7 @@ def visible_score(posed: torch.Tensor, scales: torch.Tensor, observed: torch.Ten
         obs_term = (obs_to_shape * w[:, None]).sum(-1) / count[:, None]
         shape_to_obs = d.masked_fill(~observed_mask[:, None, None, :], cap).min(3).values  # (K, h, M)
         visf = part_vis.to(d.dtype)
-        terms.append(obs_term + (shape_to_obs * visf).sum(-1) / visf.sum(-1).clamp_min(1.0))
+        terms.append(obs_term + config.shape_weight * (shape_to_obs * visf).sum(-1) / visf.sum(-1).clamp_min(1.0))
     score = torch.cat(terms, dim=1)
     if config.upright_weight > 0 and up is not None:
         if rotations is None:

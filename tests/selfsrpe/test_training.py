@@ -191,6 +191,28 @@ def test_visible_score_prefers_the_true_pose_and_the_upright_term_breaks_the_fli
     assert torch.allclose(upright[0, 0], plain[0, 0])
 
 
+
+def test_shape_weight_scales_only_the_shape_to_observation_term():
+    # Observed: the front half of a box. Hypothesis 0 is the truth, 1 is 30 % larger (sticks out where
+    # nothing was observed). The score is A + w * B per hypothesis, B > 0 for the larger one, so a
+    # smaller shape_weight charges the larger hypothesis less and never changes the truth's score (0).
+    g = torch.Generator().manual_seed(2)
+    shape = (torch.rand(300, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([0.5, 0.8, 0.4], dtype=torch.float64)
+    rots = torch.eye(3, dtype=torch.float64).expand(1, 2, 3, 3)
+    t = torch.tensor([0.0, 0.0, 0.9], dtype=torch.float64).expand(1, 2, 3)
+    scales = torch.tensor([[0.2, 0.26]], dtype=torch.float64)
+    posed = pose_shapes(shape[None], rots, t, scales)
+    observed = posed[0, 0][visible_mask(posed[:, :1], scales[:, :1])[0, 0]][None]
+    mask = torch.ones(observed.shape[:2], dtype=torch.bool)
+    score = {w: visible_score(posed, scales, observed, mask, ScoreConfig(kind="visible", shape_weight=w))[0]
+             for w in (1.0, 0.5, 0.25)}
+    assert torch.allclose(score[1.0][0], torch.zeros((), dtype=torch.float64), atol=1e-12)
+    shape_term = 2 * (score[1.0] - score[0.5])
+    assert shape_term[1] > 1e-3
+    assert torch.allclose(score[0.5] - score[0.25], 0.25 * shape_term)  # linear in the weight
+    with pytest.raises(ConfigError, match="shape_weight"):
+        ScoreConfig(kind="visible", shape_weight=0.0)
+
 def test_up_in_camera_reads_the_world_z_axis():
     c2w = torch.eye(4)
     c2w[:3, :3] = torch.tensor([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # world z is the camera's -y (OpenCV y points down)
