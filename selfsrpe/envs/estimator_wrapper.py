@@ -7,8 +7,10 @@
 - ``translation`` (K, 3): metres, camera frame;
 - ``scale`` (K,): bounding-box diagonal, metres (``p_cam = scale * rotation @ p_nocs + translation``);
 - ``size`` (K, 3): NOCS-frame box extents (norm 1);
-- ``shape`` (K, M, 3): the estimated complete shape in the NOCS frame, resampled to M points
-  (``resample_shape``: a fixed index pattern, no randomness);
+- ``shape`` (K, M, 3): the NOCS-frame shape the pose was fitted to, resampled to M points
+  (``resample_shape``: a fixed index pattern, no randomness): ``InstanceEstimate.posed_shape``
+  when the estimator posed another shape than its reconstruction (the shipped network poses the
+  prior), else ``InstanceEstimate.shape``, so that grasps planned on it agree with the pose;
 - ``score`` (K,): the estimator's confidence, clipped to [0, 1].
 
 Determinism: the estimator gets ``SceneObservation.index = scene_index(episode_key, step)``, a
@@ -84,7 +86,7 @@ def estimates_to_slots(estimates: list[InstanceEstimate], obs: dict, max_instanc
         out["translation"][k] = e.translation
         out["scale"][k] = max(e.scale, 0.0)
         out["size"][k] = np.maximum(e.size, 0.0)
-        out["shape"][k] = resample_shape(e.shape, M)
+        out["shape"][k] = resample_shape(e.shape if e.posed_shape is None else e.posed_shape, M)
         out["score"][k] = np.clip(e.score, 0.0, 1.0)
     return out
 

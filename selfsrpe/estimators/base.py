@@ -39,6 +39,9 @@ class InstanceEstimate:
         size: (3,) NOCS-frame box extents (norm 1).
         shape: (M, 3) float32 reconstructed complete shape in the NOCS frame.
         score: confidence in [0, 1]; higher is more confident (used to rank for AP).
+        posed_shape: (P, 3) float32 NOCS-frame shape the pose and size were fitted to, when that is
+            not ``shape`` (the network with ``pose_shape: prior`` poses the category prior); None
+            when it is ``shape``. A consumer that acts on the pose (a grasp planner) wants this one.
     """
 
     instance_id: int
@@ -49,12 +52,15 @@ class InstanceEstimate:
     size: np.ndarray
     shape: np.ndarray
     score: float = 1.0
+    posed_shape: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.rotation = np.asarray(self.rotation, dtype=np.float64).reshape(3, 3)
         self.translation = np.asarray(self.translation, dtype=np.float64).reshape(3)
         self.size = np.asarray(self.size, dtype=np.float64).reshape(3)
         self.shape = np.asarray(self.shape, dtype=np.float32).reshape(-1, 3)
+        if self.posed_shape is not None:
+            self.posed_shape = np.asarray(self.posed_shape, dtype=np.float32).reshape(-1, 3)
         self.scale = float(self.scale)
         self.score = float(self.score)
 

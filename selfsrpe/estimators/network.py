@@ -159,5 +159,6 @@ class NetworkEstimator(PerViewEstimator):
             out.append(InstanceEstimate(instance_id=int(view.instance_ids[i]), category=categories[i],
                                         rotation=result.rotation[i].numpy(), translation=result.translation[i].numpy(),
                                         scale=scale, size=size, shape=shape,
-                                        score=float(np.exp(-float(rms[i]) / (0.05 * max(scale, 1e-6))))))
+                                        score=float(np.exp(-float(rms[i]) / (0.05 * max(scale, 1e-6)))),
+                                        posed_shape=None if result.posed_shape is None else box_shape))
         return out

@@ -91,3 +91,21 @@ def test_resample_shape_is_fixed_size_and_deterministic():
     np.testing.assert_array_equal(resample_shape(shape, 5), shape[[0, 2, 4, 6, 8]])
     np.testing.assert_array_equal(resample_shape(shape, 20), np.repeat(shape, 2, axis=0))
     assert not resample_shape(np.zeros((0, 3)), 4).any()
+
+
+def test_slots_carry_the_shape_the_pose_was_fitted_to():
+    # A network that posed the prior (posed_shape) and reconstructed another shape: grasps are
+    # planned on the slot's shape, so it must be the posed one; without posed_shape, the shape.
+    from selfsrpe.envs.estimator_wrapper import estimates_to_slots
+    from selfsrpe.estimators.base import InstanceEstimate
+
+    obs = {"valid": np.array([1, 1, 0], bool), "instance_ids": np.array([4, 7, 0], np.int32)}
+    reconstruction = np.full((8, 3), 0.3, np.float32)
+    prior = np.tile(np.array([[0.0, 0.1, -0.1]], np.float32), (8, 1))
+    estimates = [InstanceEstimate(4, "mug", np.eye(3), np.zeros(3), 0.2, np.ones(3) / np.sqrt(3), reconstruction,
+                                  posed_shape=prior),
+                 InstanceEstimate(7, "can", np.eye(3), np.zeros(3), 0.2, np.ones(3) / np.sqrt(3), reconstruction)]
+    slots = estimates_to_slots(estimates, obs, 3, 8)
+    np.testing.assert_array_equal(slots["shape"][0], prior)
+    np.testing.assert_array_equal(slots["shape"][1], reconstruction)
+    assert not slots["shape"][2].any()
