@@ -47,12 +47,20 @@ model:
     sampling: shape_guided
     zero_convolution: true
     trainable_copy: true
+    latent_condition: true
   score:
     kind: visible
     truncation: 0.5
     grid_cells: 14
     depth_tolerance: 0.06
     upright_weight: 0.5
+    shape_weight: 0.25
+  refinement:
+    steps: 40
+    top_k: 4
+    learning_rate: 0.05
+    refine_scale: true
+  pose_shape: prior
 pretrain:
   steps: 1000
   learning_rate: 0.001
@@ -87,4 +95,4 @@ score_points: 96
 gradient_clip: 1.0
 checkpoint_every: 100
 log_every: 10
-threads: 1
+threads: 2
