@@ -1,10 +1,10 @@
 """Copy a finished run's model into checkpoints/ with its inference settings, config, log and curves.
 
     python scripts/ship_checkpoint.py --run out/ref1 --name selfsrpe_tabletop [--refinement-steps 30] [--pose-shape prior]
-        [--refinement-learning-rate 0.05] [--shape-weight 0.25]
+        [--refinement-learning-rate 0.05] [--shape-weight 0.25] [--polish-iterations 20]
 
 Writes checkpoints/NAME.pt (the run's model.pt with ModelConfig.refinement steps and learning rate,
-score.shape_weight and pose_shape set as given: the inference settings the results table used) and
+score.shape_weight, pose_shape and polish_iterations set as given: the inference settings the results table used) and
 checkpoints/NAME/ (config.yaml, log.jsonl, loss_curves.png of the run, and settings.json saying what
 was changed). ``--run`` may also name a shipped ``.pt`` to change its inference settings only: the
 folder's training files are kept and settings.json records the new overrides over the old ones.
@@ -33,6 +33,7 @@ def main(argv=None) -> int:
     parser.add_argument("--pose-shape", choices=("reconstruction", "prior"))
     parser.add_argument("--refinement-learning-rate", type=float)
     parser.add_argument("--shape-weight", type=float, help="score.shape_weight (selfsrpe/model/pose_score.py)")
+    parser.add_argument("--polish-iterations", type=int, help="ModelConfig.polish_iterations (0 = off)")
     args = parser.parse_args(argv)
     run = Path(args.run)
     retune = run.suffix == ".pt"
@@ -48,12 +49,15 @@ def main(argv=None) -> int:
         cfg = dataclasses.replace(cfg, score=dataclasses.replace(cfg.score, shape_weight=args.shape_weight))
     if args.pose_shape is not None:
         cfg = dataclasses.replace(cfg, pose_shape=args.pose_shape)
+    if args.polish_iterations is not None:
+        cfg = dataclasses.replace(cfg, polish_iterations=args.polish_iterations)  # validated by ModelConfig
     model.config = cfg
     out = REPO / "checkpoints"
     folder = out / args.name
     folder.mkdir(parents=True, exist_ok=True)
     overrides = {"refinement.steps": args.refinement_steps, "refinement.learning_rate": args.refinement_learning_rate,
-                 "score.shape_weight": args.shape_weight, "pose_shape": args.pose_shape}
+                 "score.shape_weight": args.shape_weight, "pose_shape": args.pose_shape,
+                 "polish_iterations": args.polish_iterations}
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if retune:  # keep the training files and the run's name; later overrides win
         settings = json.loads((folder / "settings.json").read_text())

@@ -342,16 +342,20 @@ class IcpEstimator(PerViewEstimator):
 
     # -- preparation ---------------------------------------------------------------------------
 
-    def _model(self, category: str, prior: np.ndarray) -> _PriorModel:
-        """The prepared prior, cached by category and content."""
+    def _model(self, category: str, prior: np.ndarray, cache: bool = True) -> _PriorModel:
+        """The prepared prior, cached by category and content (``cache`` False: prepared anew, not
+        kept, and without self-symmetries, which only the expansion step of ``register`` uses)."""
         prior = np.asarray(prior, dtype=np.float64).reshape(-1, 3)
         key = (category, prior.shape, hashlib.sha1(prior.tobytes()).hexdigest())
         model = self._models.get(key)
         if model is None:
             cfg = self.config
             tree = cKDTree(prior)
-            E, tau = near_symmetries(prior, tree, cfg.num_self_symmetries, category in cfg.symmetric_categories,
-                                      cfg.workers)
+            if cache:
+                E, tau = near_symmetries(prior, tree, cfg.num_self_symmetries, category in cfg.symmetric_categories,
+                                          cfg.workers)
+            else:
+                E, tau = np.zeros((0, 3, 3)), np.zeros((0, 3))
             size = prior.max(axis=0) - prior.min(axis=0)
             spacing = median_spacing(tree, prior)
             normals = prior_normals(prior, tree, spacing)
@@ -360,7 +364,8 @@ class IcpEstimator(PerViewEstimator):
             sub_tree = cKDTree(sub)
             coarse = _PriorModel(sub, normals[sub_idx], sub_tree, size, median_spacing(sub_tree, sub), E, tau)
             model = _PriorModel(prior, normals, tree, size, spacing, E, tau, coarse)
-            self._models[key] = model
+            if cache:
+                self._models[key] = model
         return model
 
     @staticmethod
@@ -441,13 +446,13 @@ class IcpEstimator(PerViewEstimator):
 
     # -- ICP -------------------------------------------------------------------------------------
 
-    def _step(self, model, src_idx, dst, normals, w, beyond, R, s, t, s_bounds):
+    def _step(self, model, src_idx, dst, normals, w, beyond, R, s, t, s_bounds, lock_rotation=False):
         """One similarity update from pairs prior[src_idx] (H, K) -> dst (H, K, 3) with target
         normals (H, K, 3), weights w (H, K) and ``beyond`` (H, K): pairs whose tangential offset
         exceeds the spacing, which also get point-to-point residuals."""
         x = s[:, None, None] * np.matmul(model.points[src_idx], np.swapaxes(R, 1, 2)) + t[:, None, :]
         w_point = w * self.config.point_weight * np.where(beyond, 1.0, 0.05)
-        dR, f, c, dt = plane_step(x, dst, normals, w, w_point)
+        dR, f, c, dt = plane_step(x, dst, normals, w, w_point, lock_rotation=lock_rotation)
         s_new = np.clip(s * f, *s_bounds)
         t_new = (s_new / s)[:, None] * np.einsum("hij,hj->hi", dR, t - c) + c + dt
         return np.matmul(dR, R), s_new, t_new
@@ -467,7 +472,7 @@ class IcpEstimator(PerViewEstimator):
                 break
         return R, s, t
 
-    def _fine_icp(self, cloud: _Cloud, model: _PriorModel, R, s, t, iterations, s_bounds, ctx):
+    def _fine_icp(self, cloud: _Cloud, model: _PriorModel, R, s, t, iterations, s_bounds, ctx, lock_rotation=False):
         """Both directions: cloud -> visible prior, and charged visible prior -> cloud."""
         cfg = self.config
         H, M, N = len(s), len(cloud.points), len(model.points)
@@ -489,12 +494,59 @@ class IcpEstimator(PerViewEstimator):
                 beyond = np.concatenate([ev["c2p_excess"] > 0, ev["p2c_excess"] > 0], 1)
             else:
                 src, dst, nrm, w, beyond = ev["c2p_idx"], dst_c, nrm_c, w_c, ev["c2p_excess"] > 0
-            R_new, s_new, t_new = self._step(model, src, dst, nrm, w, beyond, R, s, t, s_bounds)
+            R_new, s_new, t_new = self._step(model, src, dst, nrm, w, beyond, R, s, t, s_bounds, lock_rotation)
             done = converged(R, s, t, R_new, s_new, t_new)
             R, s, t = R_new, s_new, t_new
             if done:
                 break
         return R, s, t
+
+    def _prepare_cloud(self, points, normals, ctx):
+        """Step 1 on a (N0, 3) cloud: distinct points, normals, denoising along rays; returns the
+        points (M, 3), their normals, the robust extent (metres) and the scale bounds (metres)."""
+        cfg = self.config
+        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        N = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(P.shape)
+        keep = distinct_point_indices(P)  # drawn with replacement: each repeated point once
+        P = P[keep]
+        if len(P) < 3:
+            raise ValueError(f"a partial cloud needs at least 3 distinct finite points, got {len(P)}")
+        N = cloud_normals(P, None if N is None else N[keep])
+        if cfg.denoise_neighbours:
+            P = denoise_along_rays(P, N, cfg.denoise_neighbours)
+        extent = robust_extent(P)
+        upper = cfg.scale_bounds[1]
+        if ctx is not None and touches_border(P, ctx):
+            upper = max(upper, cfg.truncated_scale_bound)
+        return P, N, extent, (cfg.scale_bounds[0] * extent, upper * extent)
+
+    def polish(self, points: np.ndarray, normals: np.ndarray | None, category: str, priors: dict[str, np.ndarray],
+               rotations: np.ndarray, translations: np.ndarray, scales: np.ndarray,
+               depth_context: DepthContext | None = None, iterations: int | None = None,
+               lock_rotation: bool = False, cache: bool = True) -> IcpResult:
+        """Fine ICP (step 5, both directions) of ``priors[category]`` from given hypotheses, and the
+        pick by the cost of step 6 (no upright term: the hypotheses' rotations are kept close).
+
+        For another estimator's output: ``rotations`` (H, 3, 3), ``translations`` (H, 3) metres and
+        ``scales`` (H,) metres, camera frame, ``p_cam = s R p_nocs + t``. ``iterations``: default
+        ``config.iterations``. ``lock_rotation``: refine scale and translation only. ``cache``:
+        keep the prepared shape for later calls (False for one-off shapes such as a reconstruction).
+        Deterministic (no random choice).
+        """
+        if category not in priors:
+            raise KeyError(f"no shape prior for category {category!r}; have {sorted(priors)}")
+        model = self._model(category, priors[category], cache=cache)
+        P, N, _, s_bounds = self._prepare_cloud(points, normals, depth_context)
+        full = self._cloud(P, N)
+        R = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
+        t = np.asarray(translations, np.float64).reshape(-1, 3)
+        s = np.clip(np.asarray(scales, np.float64).reshape(-1), *s_bounds)
+        R, s, t = self._fine_icp(full, model, R, s, t, self.config.iterations if iterations is None else iterations,
+                                 s_bounds, depth_context, lock_rotation)
+        cost = self._evaluate(full, model, R, s, t, depth_context)["cost"]
+        i = int(np.argmin(cost))
+        return IcpResult(rotation=R[i], translation=t[i], scale=float(s[i]), cost=float(cost[i]), costs=cost,
+                         selection_costs=cost)
 
     def register(self, points: np.ndarray, model: _PriorModel, rng: np.random.Generator,
                  ctx: DepthContext | None = None, normals: np.ndarray | None = None,
@@ -511,22 +563,9 @@ class IcpEstimator(PerViewEstimator):
         if up is not None:
             up = np.asarray(up, dtype=np.float64).reshape(3)
             up = up / np.linalg.norm(up)
-        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        N = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(P.shape)
-        keep = distinct_point_indices(P)  # drawn with replacement: each repeated point once
-        P = P[keep]
-        if len(P) < 3:
-            raise ValueError(f"a partial cloud needs at least 3 distinct finite points, got {len(P)}")
-        N = cloud_normals(P, None if N is None else N[keep])
-        if cfg.denoise_neighbours:
-            P = denoise_along_rays(P, N, cfg.denoise_neighbours)
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"register: rng must be a numpy Generator, got {type(rng).__name__}")
-        extent = robust_extent(P)
-        upper = cfg.scale_bounds[1]
-        if ctx is not None and touches_border(P, ctx):
-            upper = max(upper, cfg.truncated_scale_bound)
-        s_bounds = (cfg.scale_bounds[0] * extent, upper * extent)
+        P, N, extent, s_bounds = self._prepare_cloud(points, normals, ctx)
         centroid = P.mean(axis=0)
         full = self._cloud(P, N)
         sub = farthest_point_sample(P, cfg.coarse_points, rng)

@@ -43,8 +43,10 @@ class NetworkEstimatorConfig:
     trained value, 0 turns it off (recipes that pile objects at random). shape_weight: overrides
     the score's ``shape_weight`` (``pose_score.ScoreConfig``). refinement_steps,
     refinement_learning_rate and pose_shape: override the checkpoint's ``ModelConfig.refinement``
-    steps and learning rate and ``pose_shape``. Null keeps the checkpoint's value. seed: diffusion
-    noise and point subsampling, per view.
+    steps and learning rate and ``pose_shape``. polish_iterations: overrides
+    ``ModelConfig.polish_iterations`` (rotation-locked ICP of scale and translation after
+    selection; 0 = off). Null keeps the checkpoint's value. seed: diffusion noise and point
+    subsampling, per view.
     """
 
     sampler: str = "fast"
@@ -53,6 +55,7 @@ class NetworkEstimatorConfig:
     refinement_steps: int | None = None
     refinement_learning_rate: float | None = None
     pose_shape: str | None = None
+    polish_iterations: int | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -68,6 +71,8 @@ class NetworkEstimatorConfig:
             raise ConfigError(f"refinement_steps: must be >= 0 (or null), got {self.refinement_steps}")
         if self.pose_shape not in (None, "reconstruction", "prior"):
             raise ConfigError(f"pose_shape: unknown {self.pose_shape!r}; accepted: reconstruction, prior (or null)")
+        if self.polish_iterations is not None and self.polish_iterations < 0:
+            raise ConfigError(f"polish_iterations: must be >= 0 (or null), got {self.polish_iterations}")
 
 
 def load_network_estimator_config(path: str | Path | None) -> NetworkEstimatorConfig:
@@ -96,12 +101,14 @@ class NetworkEstimator(PerViewEstimator):
         self.sampler, self.name, self.seed = sampler, name, int(seed)
         item_seed_sequence(self.seed)  # a bad seed fails here, not at the first view
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
+        self._polisher = None  # the IcpEstimator of polish_iterations, built on first use
 
     @staticmethod
     def from_checkpoint(path: str | Path, sampler: str = "fast", seed: int = 0, upright_weight: float | None = None,
                         refinement_steps: int | None = None, pose_shape: str | None = None,
                         shape_weight: float | None = None,
-                        refinement_learning_rate: float | None = None) -> "NetworkEstimator":
+                        refinement_learning_rate: float | None = None,
+                        polish_iterations: int | None = None) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
@@ -117,6 +124,8 @@ class NetworkEstimator(PerViewEstimator):
                 cfg.refinement, learning_rate=float(refinement_learning_rate)))
         if pose_shape is not None:
             cfg = dataclasses.replace(cfg, pose_shape=pose_shape)
+        if polish_iterations is not None:
+            cfg = dataclasses.replace(cfg, polish_iterations=int(polish_iterations))
         model.config = cfg
         name = checkpoint.stem if checkpoint.name != CHECKPOINT_NAME else (checkpoint.parent.name or checkpoint.stem)
         return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint)
@@ -145,20 +154,49 @@ class NetworkEstimator(PerViewEstimator):
         up = up_in_camera(torch.as_tensor(view.camera_to_world, dtype=batch.points.dtype)).expand(k, 3)
         result = self.model.estimate(batch, self.sampler, generator=generator, up=up)
         fitted = result.shape if result.posed_shape is None else result.posed_shape
-        posed = pose_shapes(fitted, result.rotation[:, None], result.translation[:, None], result.scale[:, None])
+        rotation, translation, scale = result.rotation, result.translation, result.scale
+        if self.model.config.polish_iterations > 0:
+            # posing the prior: polish the dataset's whole prior (the batch holds a subsample of it)
+            shapes = [priors[c] for c in categories] if result.posed_shape is not None else list(fitted.numpy())
+            translation, scale = self._polish(view, shapes, result.posed_shape is not None, categories, rotation,
+                                              translation, scale)
+        posed = pose_shapes(fitted, rotation[:, None], translation[:, None], scale[:, None])
         gap = chamfer_squared(posed, batch.points, batch.mask)[:, 0]
         count = fitted.shape[1] + batch.mask.sum(1)
         rms = (gap / count).sqrt()
-        out = []
+        out, scale_out = [], scale
         for i in range(k):
             shape = result.shape[i].numpy()
             box_shape = shape if result.posed_shape is None else result.posed_shape[i].numpy()
             extent = box_shape.max(0) - box_shape.min(0)
             size = extent / max(float(np.linalg.norm(extent)), 1e-9)
-            scale = float(result.scale[i])
+            scale = float(scale_out[i])
             out.append(InstanceEstimate(instance_id=int(view.instance_ids[i]), category=categories[i],
-                                        rotation=result.rotation[i].numpy(), translation=result.translation[i].numpy(),
+                                        rotation=rotation[i].numpy(), translation=translation[i].numpy(),
                                         scale=scale, size=size, shape=shape,
                                         score=float(np.exp(-float(rms[i]) / (0.05 * max(scale, 1e-6)))),
                                         posed_shape=None if result.posed_shape is None else box_shape))
         return out
+
+    def _polish(self, view: ViewObservation, shapes: list[np.ndarray], cached: bool, categories: list[str],
+                rotation: torch.Tensor, translation: torch.Tensor, scale: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(K, 3) translations and (K,) scales refit by rotation-locked fine ICP of each posed shape
+        (``shapes``: K arrays (M_i, 3), NOCS frame; ``cached``: they are the category priors, whose
+        preparation is kept) on the instance's whole cloud, with the view's depth image for
+        occlusion (``IcpEstimator.polish``); the rotations stay the network's."""
+        if self._polisher is None:
+            from selfsrpe.estimators.icp import IcpEstimator
+            self._polisher = IcpEstimator(workers=1)
+        from selfsrpe.registration.visibility import DepthContext
+        context = DepthContext(np.asarray(view.depth, np.float64), np.asarray(view.intrinsics, np.float64))
+        t_out, s_out = translation.clone(), scale.clone()
+        for i, category in enumerate(categories):
+            shape = {category: np.asarray(shapes[i], dtype=np.float64)}
+            r = self._polisher.polish(view.points[i], view.normals[i], category, shape, rotation[i].numpy()[None],
+                                      translation[i].numpy()[None], scale[i].numpy()[None], context,
+                                      iterations=self.model.config.polish_iterations, lock_rotation=True,
+                                      cache=cached)
+            t_out[i] = torch.as_tensor(r.translation, dtype=t_out.dtype)
+            s_out[i] = float(r.scale)
+        return t_out, s_out

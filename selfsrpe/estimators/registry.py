@@ -18,7 +18,7 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
 
     ``config``: a YAML file of settings, for ``icp`` an ``IcpConfig``, for a checkpoint a
     ``NetworkEstimatorConfig`` (sampler, upright_weight, shape_weight, refinement settings,
-    pose_shape, seed) (any subset of the fields; unknown keys are errors naming the file and the
+    pose_shape, polish_iterations, seed) (any subset of the fields; unknown keys are errors naming the file and the
     key). ``seed``, when given, overrides the configuration's seed (default 0). ``data_format``
     (oracle only): the dataset's layout, native, nocs or bop (``simgen.dataset.formats``; detected
     when None).
@@ -52,6 +52,7 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
                                                 refinement_steps=settings.refinement_steps,
                                                 pose_shape=settings.pose_shape,
                                                 shape_weight=settings.shape_weight,
-                                                refinement_learning_rate=settings.refinement_learning_rate)
+                                                refinement_learning_rate=settings.refinement_learning_rate,
+                                                polish_iterations=settings.polish_iterations)
     raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
                      "or the folder of a run holding model.pt")

@@ -159,7 +159,11 @@ class ModelConfig:
     default, as in the paper). pose_shape: the canonical shape that selection and refinement pose
     against the cloud (and whose extents give the box): the diffusion "reconstruction" (the paper)
     or the category "prior" (for decoders not trained far enough to beat the prior; the
-    reconstruction is still returned as the shape estimate).
+    reconstruction is still returned as the shape estimate). polish_iterations: after selection
+    and refinement, that many iterations of rotation-locked fine ICP of the posed shape on the
+    whole cloud and the depth image refit scale and translation only (``IcpEstimator.polish``,
+    surface distances; ours, not the paper's). It runs in ``NetworkEstimator``, which has the
+    view's depth image; ``SelfSRPE.estimate`` ignores it. 0 (the default) turns it off.
     """
 
     observed_points: int = 256
@@ -175,8 +179,11 @@ class ModelConfig:
     score: ScoreConfig = ScoreConfig()
     refinement: RefinementConfig = RefinementConfig()
     pose_shape: str = "reconstruction"
+    polish_iterations: int = 0
 
     def __post_init__(self) -> None:
+        if self.polish_iterations < 0:
+            raise ConfigError(f"polish_iterations: must be >= 0 (0 = off), got {self.polish_iterations}")
         if self.pose_shape not in ("reconstruction", "prior"):
             raise ConfigError(f"pose_shape: unknown {self.pose_shape!r}; accepted: reconstruction, prior")
         if self.selection_points < 0:

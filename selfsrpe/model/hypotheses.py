@@ -115,11 +115,17 @@ def select_hypotheses(shapes: torch.Tensor, rotations: torch.Tensor, translation
             (visible surface, truncated means, optional upright term with ``up`` (K, 3), the
             world's up axis in the camera frame). ``distance`` holds whichever was minimised.
     """
-    k = scales.shape[0]
     dist, pose_idx, scale_idx = score_pairs(shapes, rotations, translations, scales, observed, observed_mask,
                                             pairing, score, up)
+    return selection_from_scores(dist, pose_idx, scale_idx, rotations, translations, scales)
+
+
+def selection_from_scores(dist: torch.Tensor, pose_idx: torch.Tensor, scale_idx: torch.Tensor,
+                          rotations: torch.Tensor, translations: torch.Tensor, scales: torch.Tensor) -> Selection:
+    """The best pair of each instance from ``score_pairs``' output (K, P), (P,), (P,) and the
+    hypotheses (K, G, 3, 3), (K, G, 3), (K, G) it scored."""
     best = dist.argmin(dim=1)
-    rows = torch.arange(k, device=shapes.device)
+    rows = torch.arange(scales.shape[0], device=dist.device)
     pi, si = pose_idx[best], scale_idx[best]
     return Selection(pose_index=pi, scale_index=si, rotation=rotations[rows, pi], translation=translations[rows, pi],
                      scale=scales[rows, si], distance=dist[rows, best])

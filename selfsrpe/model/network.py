@@ -30,7 +30,7 @@ from selfsrpe.diffusion.schedule import VarianceSchedule
 from selfsrpe.model.config import ModelConfig
 from selfsrpe.model.denoiser import Denoiser, RefinedDenoiser
 from selfsrpe.model.embedding import masked_max, shared_mlp
-from selfsrpe.model.hypotheses import Selection, score_pairs, select_hypotheses
+from selfsrpe.model.hypotheses import Selection, score_pairs, selection_from_scores
 from selfsrpe.model.pose_refinement import refine_poses
 from selfsrpe.model.point_ops import farthest_point_sample, gather_points
 from selfsrpe.model.pose_heads import PoseHypothesisHead, ScaleHypothesisHead
@@ -200,12 +200,12 @@ class SelfSRPE(nn.Module):
             scored_shapes = gather_points(pose_shape, farthest_point_sample(pose_shape, min(n, pose_shape.shape[1])))
             keep = farthest_point_sample(batch.points, min(n, batch.points.shape[1]), batch.mask)
             observed, observed_mask = gather_points(batch.points, keep), kept_mask(batch.mask, keep)
-        selection = select_hypotheses(scored_shapes, hyp.rotations, hyp.translations, hyp.scales, observed,
-                                      observed_mask, pairing=self.config.pairing, score=self.config.score, up=up)
+        # select_hypotheses, with the pair scores kept for the refinement's starts
+        dist, pose_idx, scale_idx = score_pairs(scored_shapes, hyp.rotations, hyp.translations, hyp.scales,
+                                                observed, observed_mask, self.config.pairing, self.config.score, up)
+        selection = selection_from_scores(dist, pose_idx, scale_idx, hyp.rotations, hyp.translations, hyp.scales)
         refinement = self.config.refinement
         if refinement.steps > 0 and self.config.score.kind == "visible":
-            dist, pose_idx, scale_idx = score_pairs(scored_shapes, hyp.rotations, hyp.translations, hyp.scales,
-                                                    observed, observed_mask, self.config.pairing, self.config.score, up)
             top = dist.topk(min(refinement.top_k, dist.shape[1]), dim=1, largest=False).indices  # (K, k)
             rows = torch.arange(len(top))[:, None]
             # refined on every point (the subsets above only rank the 3600 pairs)

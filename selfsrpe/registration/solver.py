@@ -56,7 +56,7 @@ def umeyama(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
     return R, (S * D).sum(axis=1) / np.maximum(var_s, 1e-12), mu_s, mu_d
 
 
-def plane_step(x, p, n, w_plane, w_point, max_angle: float = 0.35):
+def plane_step(x, p, n, w_plane, w_point, max_angle: float = 0.35, lock_rotation: bool = False):
     """One damped Gauss-Newton similarity step for batched correspondences (camera frame).
 
     Minimises sum w_plane (n.(x' - p))^2 + w_point |x' - p|^2 over
@@ -68,6 +68,7 @@ def plane_step(x, p, n, w_plane, w_point, max_angle: float = 0.35):
 
     Returns:
         dR (H, 3, 3), the scale factor 1 + ds (H,), the centre c (H, 3) and dt (H, 3).
+        ``lock_rotation``: solve for ds and dt only (dR is the identity).
     """
     wsum = np.maximum((w_plane + w_point).sum(axis=1, keepdims=True), 1e-12)
     c = ((w_plane + w_point)[..., None] * x).sum(axis=1) / wsum
@@ -94,7 +95,11 @@ def plane_step(x, p, n, w_plane, w_point, max_angle: float = 0.35):
     b[:, 3:6] += (wq * e).sum(1)
     b[:, 6] += (w_point * (a * e).sum(-1)).sum(1)
     damp = (1e-6 * np.trace(A, axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(7)
-    delta = -np.linalg.solve(A + damp, b[..., None])[..., 0]
+    if lock_rotation:
+        delta = np.zeros_like(b)
+        delta[:, 3:] = -np.linalg.solve((A + damp)[:, 3:, 3:], b[:, 3:, None])[..., 0]
+    else:
+        delta = -np.linalg.solve(A + damp, b[..., None])[..., 0]
     dw = delta[:, :3]
     dw = dw * np.minimum(1.0, max_angle / np.maximum(np.linalg.norm(dw, axis=1), 1e-12))[:, None]
     return rotation_vector_to_matrix(dw), 1.0 + np.clip(delta[:, 6], -0.3, 0.3), c, delta[:, 3:6]

@@ -308,3 +308,35 @@ def test_upright_weight_is_checked_and_loads_from_the_config_file():
     shipped = Path(__file__).resolve().parents[2] / "configs" / "icp_upright.yaml"
     assert load_icp_config(shipped) == IcpConfig(upright_weight=0.5)
     assert IcpConfig().upright_weight == 0.0
+
+
+@pytest.mark.parametrize("category", ["can", "laptop"])
+def test_polish_with_a_locked_rotation_refits_scale_and_translation_only(estimator, category):
+    """From the true rotation with a 20 % scale error and a 2 cm offset, the rotation-locked polish
+    keeps the rotation bit for bit and brings scale and translation back near the truth."""
+    R, t = table_pose(45.0, 30.0, 10.0, 3.0)
+    s = 0.2 if category == "can" else 0.4
+    points, normals, depth, _, _ = render(category, R, t, s)
+    ctx = DepthContext(depth.astype(np.float64), K)
+    start_t, start_s = t + np.array([0.02, -0.01, 0.01]), 0.8 * s
+    result = estimator.polish(points, normals, category, {category: prior(category)}, R[None], start_t[None],
+                              np.array([start_s]), ctx, lock_rotation=True)
+    assert np.array_equal(result.rotation, R)
+    assert abs(result.scale - s) / s < 0.05, result.scale
+    assert np.linalg.norm(result.translation - t) < 0.01, result.translation - t  # from 2.4 cm
+    # unlocked, the same call may turn the rotation
+    free = estimator.polish(points, normals, category, {category: prior(category)}, R[None], start_t[None],
+                            np.array([start_s]), ctx)
+    assert not np.array_equal(free.rotation, R)
+
+
+def test_polish_errors_and_uncached_shapes(estimator):
+    with pytest.raises(KeyError, match="no shape prior"):
+        estimator.polish(np.zeros((10, 3)), None, "mug", {"can": prior("can")}, np.eye(3)[None], np.zeros((1, 3)),
+                         np.ones(1))
+    fresh = IcpEstimator(seed=0)
+    R, t = table_pose(45.0, 30.0, 10.0)
+    points, normals, _, _, _ = render("can", R, t, 0.2)
+    fresh.polish(points, normals, "can", {"can": prior("can")[:500]}, R[None], t[None], np.array([0.2]),
+                 lock_rotation=True, cache=False)
+    assert fresh._models == {}  # a one-off shape is not kept

@@ -27,3 +27,31 @@ def test_shipped_checkpoint_estimates_a_scene_on_the_cpu(clean_dataset):
         R = np.asarray(e.rotation)
         assert np.allclose(R @ R.T, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0
         assert np.isfinite(e.translation).all() and 0.01 < e.scale < 2.0 and 0.0 <= e.score <= 1.0
+
+
+def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(clean_dataset, tmp_path):
+    import pytest
+
+    from selfsrpe.estimators.network import NetworkEstimator, NetworkEstimatorConfig
+    from simgen.config import ConfigError
+
+    reader = ObservationReader(clean_dataset)
+    scene = reader.scene(reader.indices[0])
+    plain = NetworkEstimator.from_checkpoint(SHIPPED, polish_iterations=0).estimate(scene, reader.priors())
+    config = tmp_path / "polish.yaml"
+    config.write_text("polish_iterations: 20\n")
+    polished_estimator = make_estimator(str(SHIPPED), config=config)
+    assert polished_estimator.model.config.polish_iterations == 20
+    polished = polished_estimator.estimate(scene, reader.priors())
+    moved = 0
+    for a, b in zip((e for v in plain for e in v), (e for v in polished for e in v)):
+        assert a.instance_id == b.instance_id
+        np.testing.assert_array_equal(a.rotation, b.rotation)
+        assert np.isfinite(b.translation).all() and 0.01 < b.scale < 2.0 and 0.0 <= b.score <= 1.0
+        moved += not (np.allclose(a.translation, b.translation) and np.isclose(a.scale, b.scale))
+    assert moved > 0
+    with pytest.raises(ConfigError, match="polish_iterations"):
+        NetworkEstimatorConfig(polish_iterations=-1)
+    from selfsrpe.model.config import ModelConfig
+    with pytest.raises(ConfigError, match="polish_iterations"):
+        ModelConfig(polish_iterations=-1)
