@@ -2,12 +2,13 @@
 # score.shape_weight 0.25 and the inference settings (pose_shape, refinement) are those of the
 # shipped checkpoint, which was trained with this file at threads: 2 (one run alone); polish_iterations
 # (rotation-locked ICP of scale and translation after selection, inference only) was added to the
-# shipped checkpoint afterwards (scripts/ship_checkpoint.py --polish-iterations 20).
+# shipped checkpoint afterwards (scripts/ship_checkpoint.py --polish-iterations 20), and so were the
+# refinement's distinct_poses and yaw_candidates (--distinct-poses --yaw-candidates 6).
 seed: 0
 model:
   score: {kind: visible, truncation: 0.5, grid_cells: 14, depth_tolerance: 0.06, upright_weight: 0.5, shape_weight: 0.25}
   pose_shape: prior
-  refinement: {steps: 40, learning_rate: 0.05}
+  refinement: {steps: 40, learning_rate: 0.05, distinct_poses: true, yaw_candidates: 6}
   polish_iterations: 20
 pretrain:
   steps: 1000

@@ -2,6 +2,7 @@
 
     python scripts/ship_checkpoint.py --run out/ref1 --name selfsrpe_tabletop [--refinement-steps 30] [--pose-shape prior]
         [--refinement-learning-rate 0.05] [--shape-weight 0.25] [--polish-iterations 20]
+        [--distinct-poses | --no-distinct-poses] [--yaw-candidates 6]
 
 Writes checkpoints/NAME.pt (the run's model.pt with ModelConfig.refinement steps and learning rate,
 score.shape_weight, pose_shape and polish_iterations set as given: the inference settings the results table used) and
@@ -34,6 +35,9 @@ def main(argv=None) -> int:
     parser.add_argument("--refinement-learning-rate", type=float)
     parser.add_argument("--shape-weight", type=float, help="score.shape_weight (selfsrpe/model/pose_score.py)")
     parser.add_argument("--polish-iterations", type=int, help="ModelConfig.polish_iterations (0 = off)")
+    parser.add_argument("--distinct-poses", action=argparse.BooleanOptionalAction, default=None,
+                        help="refinement.distinct_poses (selfsrpe/model/pose_refinement.py)")
+    parser.add_argument("--yaw-candidates", type=int, help="refinement.yaw_candidates (0 = off)")
     args = parser.parse_args(argv)
     run = Path(args.run)
     retune = run.suffix == ".pt"
@@ -44,6 +48,10 @@ def main(argv=None) -> int:
         refinement = dataclasses.replace(refinement, steps=args.refinement_steps)
     if args.refinement_learning_rate is not None:
         refinement = dataclasses.replace(refinement, learning_rate=args.refinement_learning_rate)
+    if args.distinct_poses is not None:
+        refinement = dataclasses.replace(refinement, distinct_poses=args.distinct_poses)
+    if args.yaw_candidates is not None:
+        refinement = dataclasses.replace(refinement, yaw_candidates=args.yaw_candidates)
     cfg = dataclasses.replace(cfg, refinement=refinement)  # validated by RefinementConfig
     if args.shape_weight is not None:
         cfg = dataclasses.replace(cfg, score=dataclasses.replace(cfg.score, shape_weight=args.shape_weight))
@@ -57,7 +65,8 @@ def main(argv=None) -> int:
     folder.mkdir(parents=True, exist_ok=True)
     overrides = {"refinement.steps": args.refinement_steps, "refinement.learning_rate": args.refinement_learning_rate,
                  "score.shape_weight": args.shape_weight, "pose_shape": args.pose_shape,
-                 "polish_iterations": args.polish_iterations}
+                 "polish_iterations": args.polish_iterations, "refinement.distinct_poses": args.distinct_poses,
+                 "refinement.yaw_candidates": args.yaw_candidates}
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if retune:  # keep the training files and the run's name; later overrides win
         settings = json.loads((folder / "settings.json").read_text())

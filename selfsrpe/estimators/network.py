@@ -43,7 +43,8 @@ class NetworkEstimatorConfig:
     trained value, 0 turns it off (recipes that pile objects at random). shape_weight: overrides
     the score's ``shape_weight`` (``pose_score.ScoreConfig``). refinement_steps,
     refinement_learning_rate and pose_shape: override the checkpoint's ``ModelConfig.refinement``
-    steps and learning rate and ``pose_shape``. polish_iterations: overrides
+    steps and learning rate and ``pose_shape``. refinement_distinct_poses, refinement_yaw_candidates:
+    override where the refinement starts come from (``RefinementConfig``). polish_iterations: overrides
     ``ModelConfig.polish_iterations`` (rotation-locked ICP of scale and translation after
     selection; 0 = off). Null keeps the checkpoint's value. seed: diffusion noise and point
     subsampling, per view.
@@ -55,6 +56,8 @@ class NetworkEstimatorConfig:
     refinement_steps: int | None = None
     refinement_learning_rate: float | None = None
     pose_shape: str | None = None
+    refinement_distinct_poses: bool | None = None
+    refinement_yaw_candidates: int | None = None
     polish_iterations: int | None = None
     seed: int = 0
 
@@ -71,6 +74,8 @@ class NetworkEstimatorConfig:
             raise ConfigError(f"refinement_steps: must be >= 0 (or null), got {self.refinement_steps}")
         if self.pose_shape not in (None, "reconstruction", "prior"):
             raise ConfigError(f"pose_shape: unknown {self.pose_shape!r}; accepted: reconstruction, prior (or null)")
+        if self.refinement_yaw_candidates is not None and self.refinement_yaw_candidates < 0:
+            raise ConfigError(f"refinement_yaw_candidates: must be >= 0 (or null), got {self.refinement_yaw_candidates}")
         if self.polish_iterations is not None and self.polish_iterations < 0:
             raise ConfigError(f"polish_iterations: must be >= 0 (or null), got {self.polish_iterations}")
 
@@ -108,7 +113,9 @@ class NetworkEstimator(PerViewEstimator):
                         refinement_steps: int | None = None, pose_shape: str | None = None,
                         shape_weight: float | None = None,
                         refinement_learning_rate: float | None = None,
-                        polish_iterations: int | None = None) -> "NetworkEstimator":
+                        polish_iterations: int | None = None,
+                        refinement_distinct_poses: bool | None = None,
+                        refinement_yaw_candidates: int | None = None) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
@@ -126,6 +133,12 @@ class NetworkEstimator(PerViewEstimator):
             cfg = dataclasses.replace(cfg, pose_shape=pose_shape)
         if polish_iterations is not None:
             cfg = dataclasses.replace(cfg, polish_iterations=int(polish_iterations))
+        if refinement_distinct_poses is not None:
+            cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(
+                cfg.refinement, distinct_poses=bool(refinement_distinct_poses)))
+        if refinement_yaw_candidates is not None:
+            cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(
+                cfg.refinement, yaw_candidates=int(refinement_yaw_candidates)))
         model.config = cfg
         name = checkpoint.stem if checkpoint.name != CHECKPOINT_NAME else (checkpoint.parent.name or checkpoint.stem)
         return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint)

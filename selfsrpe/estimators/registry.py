@@ -53,6 +53,8 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
                                                 pose_shape=settings.pose_shape,
                                                 shape_weight=settings.shape_weight,
                                                 refinement_learning_rate=settings.refinement_learning_rate,
-                                                polish_iterations=settings.polish_iterations)
+                                                polish_iterations=settings.polish_iterations,
+                                                refinement_distinct_poses=settings.refinement_distinct_poses,
+                                                refinement_yaw_candidates=settings.refinement_yaw_candidates)
     raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
                      "or the folder of a run holding model.pt")

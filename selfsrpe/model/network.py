@@ -30,8 +30,9 @@ from selfsrpe.diffusion.schedule import VarianceSchedule
 from selfsrpe.model.config import ModelConfig
 from selfsrpe.model.denoiser import Denoiser, RefinedDenoiser
 from selfsrpe.model.embedding import masked_max, shared_mlp
-from selfsrpe.model.hypotheses import Selection, score_pairs, selection_from_scores
-from selfsrpe.model.pose_refinement import refine_poses
+from selfsrpe.model.hypotheses import Selection, pose_shapes, score_pairs, selection_from_scores
+from selfsrpe.model.pose_refinement import refine_poses, refinement_starts
+from selfsrpe.model.pose_score import visible_score
 from selfsrpe.model.point_ops import farthest_point_sample, gather_points
 from selfsrpe.model.pose_heads import PoseHypothesisHead, ScaleHypothesisHead
 from selfsrpe.model.sampling import kept_mask
@@ -206,11 +207,14 @@ class SelfSRPE(nn.Module):
         selection = selection_from_scores(dist, pose_idx, scale_idx, hyp.rotations, hyp.translations, hyp.scales)
         refinement = self.config.refinement
         if refinement.steps > 0 and self.config.score.kind == "visible":
-            top = dist.topk(min(refinement.top_k, dist.shape[1]), dim=1, largest=False).indices  # (K, k)
-            rows = torch.arange(len(top))[:, None]
+            def score_candidates(R, t, s):
+                posed = pose_shapes(scored_shapes, R, t, s)
+                return visible_score(posed, s, observed, observed_mask, self.config.score, R, up)
+
+            R0, t0, s0 = refinement_starts(dist, pose_idx, scale_idx, hyp.rotations, hyp.translations, hyp.scales,
+                                           refinement, score_candidates)
             # refined on every point (the subsets above only rank the 3600 pairs)
-            R, t, s, d = refine_poses(pose_shape, hyp.rotations[rows, pose_idx[top]],
-                                      hyp.translations[rows, pose_idx[top]], hyp.scales[rows, scale_idx[top]],
-                                      batch.points, batch.mask, self.config.score, up, refinement)
+            R, t, s, d = refine_poses(pose_shape, R0, t0, s0, batch.points, batch.mask, self.config.score, up,
+                                      refinement)
             selection = dataclasses.replace(selection, rotation=R, translation=t, scale=s, distance=d)
         return Estimate(shape=shapes, selection=selection, posed_shape=pose_shape)

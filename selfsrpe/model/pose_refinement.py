@@ -23,16 +23,26 @@ from selfsrpe.model.pose_score import ScoreConfig, visible_score
 @dataclasses.dataclass(frozen=True)
 class RefinementConfig:
     """steps: gradient steps (0 = off); top_k: hypotheses refined per instance; learning_rate: Adam's;
-    refine_scale: also refine the scale (off: the scale head's value is kept)."""
+    refine_scale: also refine the scale (off: the scale head's value is kept).
+
+    Where the starts come from (``SelfSRPE.estimate``): distinct_poses false takes the ``top_k``
+    best (pose, scale) pairs, which are often one rotation with neighbouring scales; true takes the
+    best pair of each of the ``top_k`` best *rotations*. yaw_candidates n > 1 also tries each start
+    turned about its own NOCS y axis by 360°/n steps (the object's centre fixed), scores them all
+    with the selection score and keeps the ``top_k`` best as the starts (0 or 1: off).
+    """
 
     steps: int = 0
     top_k: int = 4
     learning_rate: float = 0.02
     refine_scale: bool = True
+    distinct_poses: bool = False
+    yaw_candidates: int = 0
 
     def __post_init__(self) -> None:
-        if self.steps < 0 or self.top_k < 1 or self.learning_rate <= 0:
-            raise ConfigError(f"refinement: need steps >= 0, top_k >= 1, learning_rate > 0, got {self}")
+        if self.steps < 0 or self.top_k < 1 or self.learning_rate <= 0 or self.yaw_candidates < 0:
+            raise ConfigError(f"refinement: need steps >= 0, top_k >= 1, learning_rate > 0, yaw_candidates >= 0, "
+                              f"got {self}")
 
 
 def _exp_so3(w: torch.Tensor) -> torch.Tensor:
@@ -90,3 +100,44 @@ def refine_poses(shapes: torch.Tensor, rotations: torch.Tensor, translations: to
         best = values.argmin(1)
         rows = torch.arange(k)
         return R[rows, best], t[rows, best], s[rows, best], values[rows, best]
+
+
+def yaw_turns(count: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """(count, 3, 3) rotations about the NOCS y axis by 360°·j/count, j = 0..count-1 (j = 0 first)."""
+    angle = torch.arange(count, dtype=torch.float64) * (2 * torch.pi / count)
+    c, s = torch.cos(angle), torch.sin(angle)
+    R = torch.zeros(count, 3, 3, dtype=torch.float64)
+    R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1.0, -s, c
+    return R.to(dtype)
+
+
+def refinement_starts(dist: torch.Tensor, pose_idx: torch.Tensor, scale_idx: torch.Tensor, rotations: torch.Tensor,
+                      translations: torch.Tensor, scales: torch.Tensor, config: RefinementConfig,
+                      score_candidates) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The (K, k, 3, 3), (K, k, 3), (K, k) starts of ``refine_poses`` from the pair scores of
+    ``score_pairs`` (``dist`` (K, P), ``pose_idx``/``scale_idx`` (P,)) and the hypotheses (K, G, ...).
+
+    ``score_candidates(R, t, s) -> (K, H)`` scores candidate poses (K, H, 3, 3), (K, H, 3), (K, H)
+    with the selection score; it is called only with ``config.yaw_candidates`` > 1.
+    """
+    k_inst, g = scales.shape
+    rows = torch.arange(k_inst)[:, None]
+    if config.distinct_poses:
+        # the best pair of every rotation, then the top_k rotations
+        best = torch.full((k_inst, g), float("inf"), dtype=dist.dtype)
+        best = best.scatter_reduce(1, pose_idx.expand(k_inst, -1), dist, reduce="amin")
+        top_pose = best.topk(min(config.top_k, g), dim=1, largest=False).indices  # (K, k)
+        masked = torch.where(pose_idx[None, None, :] == top_pose[..., None], dist[:, None, :], float("inf"))
+        pair = masked.argmin(2)  # (K, k): each chosen rotation's best pair
+    else:
+        pair = dist.topk(min(config.top_k, dist.shape[1]), dim=1, largest=False).indices
+    R, t, s = rotations[rows, pose_idx[pair]], translations[rows, pose_idx[pair]], scales[rows, scale_idx[pair]]
+    if config.yaw_candidates > 1:
+        n = config.yaw_candidates
+        turns = yaw_turns(n, R.dtype)
+        R = (R[:, :, None] @ turns[None, None]).flatten(1, 2)  # (K, k n, 3, 3): R Ry, about the object's y
+        t = t.repeat_interleave(n, dim=1)
+        s = s.repeat_interleave(n, dim=1)
+        keep = score_candidates(R, t, s).topk(min(config.top_k, R.shape[1]), dim=1, largest=False).indices
+        R, t, s = R[rows, keep], t[rows, keep], s[rows, keep]
+    return R, t, s

@@ -55,3 +55,10 @@ def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(cle
     from selfsrpe.model.config import ModelConfig
     with pytest.raises(ConfigError, match="polish_iterations"):
         ModelConfig(polish_iterations=-1)
+    # the refinement's starts are overridable per evaluation, like the other inference settings
+    starts = tmp_path / "starts.yaml"
+    starts.write_text("refinement_distinct_poses: false\nrefinement_yaw_candidates: 0\n")
+    refinement = make_estimator(str(SHIPPED), config=starts).model.config.refinement
+    assert (refinement.distinct_poses, refinement.yaw_candidates) == (False, 0)
+    with pytest.raises(ConfigError, match="refinement_yaw_candidates"):
+        NetworkEstimatorConfig(refinement_yaw_candidates=-2)
