@@ -30,10 +30,12 @@ Generator (vectorised numpy, some tens of milliseconds per instance for 512 shap
    opening set to the contact width plus ``width_clearance`` a side (2 cm: the simulated
    approach aborts on any touch, the target's included; rounded up to ``width_quantum``, at
    most max_opening).
-5. Collision: no shape point inside the palm or finger boxes (``GripperGeometry.points_inside``)
-   grown by ``collision_margin`` (5 mm: shape samples are sparse, about one per cm^2 on a bowl,
-   and the simulator collides convex decompositions a little fatter than the shape) at that
-   opening.
+5. Collision: no point of the dense shape inside the palm or finger boxes
+   (``GripperGeometry.points_inside``) grown by ``collision_margin`` at that opening. The dense
+   shape is every shape point (up to ``collision_points``) plus midpoints to near neighbours
+   (``densify``): 512 samples of a laptop lie about 1 cm apart, and in the oracle's clutter
+   runs fingers passed between them into the surface (``collision_approach`` on the target).
+   The margin covers the simulator's convex decompositions, a little fatter than the shape.
 
 Quality in [0, 1], the mean of: support (points between the pads over the best candidate's),
 centrality (Gaussian in the TCP's distance to the shape's box centre, sigma = a quarter of the
@@ -45,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
@@ -60,7 +63,7 @@ class GraspSetConfig:
 
     closing_angles: int = 4
     lateral_step: float = 0.015
-    reach: tuple[float, ...] = (0.02, 0.035)
+    reach: tuple[float, ...] = (0.02, 0.035, 0.05)
     min_reach: float = 0.01
     min_points: int = 4
     min_contact_width: float = 0.005
@@ -68,7 +71,16 @@ class GraspSetConfig:
     width_clearance: float = 0.02
     width_quantum: float = 0.005
     shape_points: int = 512
-    collision_margin: float = 0.005
+    collision_margin: float = 0.008
+    #: The final collision test (step 5) uses every shape point (up to ``collision_points``) plus
+    #: the midpoints to each one's ``densify_neighbours`` nearest neighbours that are at most
+    #: ``densify_max_gap`` times the median neighbour distance away: 512 samples of a laptop are
+    #: about 1 cm apart, so a finger could pass between them through the surface.
+    collision_points: int = 2048
+    #: Closing axes about each of ``make_grasp_set``'s ``extra_directions``.
+    extra_closing_angles: int = 8
+    densify_neighbours: int = 4
+    densify_max_gap: float = 2.5
     #: Offsets of the TCP along the grasp's x (across the fingers), so a grasp can also sit off the
     #: shape's centre in that direction (a camera's body beside its lens, a laptop edge away from
     #: its middle): ``x_offset_step`` apart, at most ``max_x_offsets`` of them, centred; for the
@@ -180,9 +192,29 @@ def gripper_collides(q: np.ndarray, widths: np.ndarray, gripper: GripperGeometry
     return counts
 
 
+def densify(points: np.ndarray, neighbours: int, max_gap: float) -> np.ndarray:
+    """(N + K, 3) ``points`` (N, 3) and the midpoints to each point's ``neighbours`` nearest
+    neighbours that lie within ``max_gap`` times the median nearest-neighbour distance (no
+    midpoints across gaps: between a laptop's lid and base, a mug's handle and body)."""
+    points = np.asarray(points, dtype=np.float64)
+    if neighbours < 1 or len(points) < 2:
+        return points
+    k = min(neighbours, len(points) - 1)
+    distances, index = cKDTree(points).query(points, k=k + 1)
+    distances, index = distances[:, 1:], index[:, 1:]
+    limit = max_gap * float(np.median(distances[:, 0]))
+    rows, cols = np.nonzero((distances <= limit) & (index > np.arange(len(points))[:, None]))  # each pair once
+    return np.concatenate([points, (points[rows] + points[index[rows, cols]]) / 2])
+
+
 def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: GripperGeometry = FRANKA_LIKE,
-                   config: GraspSetConfig = GraspSetConfig()) -> GraspSet:
-    """The grasps of one instance from its NOCS shape (N, 3) and scale (m); see the module docstring."""
+                   config: GraspSetConfig = GraspSetConfig(), extra_directions: np.ndarray | None = None) -> GraspSet:
+    """The grasps of one instance from its NOCS shape (N, 3) and scale (m); see the module docstring.
+
+    ``extra_directions`` (E, 3), object frame: more approach directions beside the 14 fixed ones,
+    each with ``extra_closing_angles`` closing axes (the adapter passes the world's straight-down
+    direction through the estimated pose: an object lying tilted in a pile has no fixed direction
+    near vertical, and tilted approaches slip)."""
     shape = np.asarray(shape, dtype=np.float64).reshape(-1, 3)
     if len(shape) == 0 or not scale > 0:
         return GraspSet.empty()
@@ -191,6 +223,9 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     centre = (points.max(axis=0) + points.min(axis=0)) / 2
     diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
     rotations = grasp_rotations(approach_directions(), config.closing_angles)  # (F, 3, 3)
+    if extra_directions is not None and len(extra_directions):
+        extra = grasp_rotations(np.asarray(extra_directions, np.float64).reshape(-1, 3), config.extra_closing_angles)
+        rotations = np.concatenate([rotations, extra])
     # float32 for the (candidates, points) work: millimetre decisions, half the memory traffic
     local = np.einsum("nj,fjk->fnk", points - centre, rotations).astype(np.float32)  # (F, N, 3) about the centre
 
@@ -230,7 +265,16 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     quanta = np.ceil((contact + 2 * config.width_clearance) / config.width_quantum - 1e-9)
     widths = np.minimum(gripper.max_opening, quanta * config.width_quantum)
 
-    collides = gripper_collides(q, widths, gripper, config.collision_margin) > 0
+    dense_stride = (np.arange(min(config.collision_points, len(shape))) * len(shape)) // min(
+        config.collision_points, len(shape))
+    dense = densify(shape[dense_stride] * float(scale), config.densify_neighbours, config.densify_max_gap) - centre
+    collides = gripper_collides(q, widths, gripper, config.collision_margin) > 0  # the sparse points first: cheap
+    rest = np.flatnonzero(~collides)
+    chunk = max(1, 4_000_000 // max(len(dense), 1))
+    for start in range(0, len(rest), chunk):
+        part = rest[start:start + chunk]
+        q_dense = (np.einsum("nj,cjk->cnk", dense, rotations[f_idx[part]]) - tcp[part, None, :]).astype(np.float32)
+        collides[part] = gripper_collides(q_dense, widths[part], gripper, config.collision_margin) > 0
     between = _between_pads(q, widths / 2, gripper)
     low, high = _extent(q[..., 1], between)
     support = between.sum(axis=1)

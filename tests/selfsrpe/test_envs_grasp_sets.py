@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from envs_fixtures import box, cylinder, normalised, ring_bowl
 
-from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, make_grasp_set
+from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, densify, make_grasp_set
 from simgen.envs.gripper_geometry import FRANKA_LIKE
 
 
@@ -80,3 +82,44 @@ def test_empty_or_degenerate_shape_gives_no_grasps():
     plate = np.random.default_rng(4).uniform(-0.5, 0.5, (500, 3)) * [0.2, 0.0, 0.2]
     grasps = make_grasp_set(plate, 1.0, "laptop", config=GraspSetConfig(min_contact_width=0.005))
     assert not np.any(np.abs(grasps.poses[:, 1, 2]) > 0.99)
+
+
+def test_densify_adds_midpoints_within_a_surface_but_not_across_gaps():
+    grid = np.stack(np.meshgrid(np.arange(5) * 0.01, np.arange(5) * 0.01, [0.0], indexing="ij"), -1).reshape(-1, 3)
+    points = np.concatenate([grid, grid + [0.0, 0.0, 0.1]])  # two plates 10 cm apart, samples 1 cm apart
+    dense = densify(points, 4, 2.5)
+    np.testing.assert_array_equal(dense[:len(points)], points)
+    mids = dense[len(points):]
+    assert len(mids) > len(points)
+    assert np.all(np.isclose(mids[:, 2], 0.0) | np.isclose(mids[:, 2], 0.1))  # nothing between the plates
+    assert np.any(np.all(np.isclose(mids, [0.005, 0.0, 0.0]), axis=1))
+    assert len(densify(points, 0, 2.5)) == len(points)
+
+
+def test_sparse_shapes_get_grasps_that_clear_the_surface_between_samples():
+    """Samples a centimetre apart: a finger (1 cm thick) can sit between them yet inside the
+    surface; the dense test rejects such grasps, the sparse-only one (no densifying) does not."""
+    shape, scale = normalised(cylinder(0.045, 0.12, 900, np.random.default_rng(5)))
+    surface = densify(shape * scale, 8, 3.0)
+    surface = densify(surface, 4, 3.0)  # about four times denser than the samples
+
+    def hits(config):
+        grasps = make_grasp_set(shape, scale, "can", config=config)
+        assert len(grasps) > 0
+        return sum(FRANKA_LIKE.points_inside((surface - p[:3, 3]) @ p[:3, :3], w).any()
+                   for p, w in zip(grasps.poses, grasps.widths))
+
+    sparse = GraspSetConfig(shape_points=128, collision_points=128, densify_neighbours=0)
+    assert hits(sparse) > 0
+    assert hits(dataclasses.replace(sparse, densify_neighbours=4)) < hits(sparse)
+
+
+def test_extra_directions_add_grasps_along_them():
+    shape, scale = normalised(cylinder(0.03, 0.12, 1500, np.random.default_rng(3)))
+    direction = np.array([0.0, -1.0, 1.0]) / np.sqrt(2.0)  # not one of the 14 fixed directions
+
+    def along(grasps):
+        return int(np.isclose(grasps.poses[:, :3, 2] @ direction, 1.0, atol=1e-6).sum())
+
+    assert along(make_grasp_set(shape, scale, "can")) == 0
+    assert along(make_grasp_set(shape, scale, "can", extra_directions=direction[None])) > 0
