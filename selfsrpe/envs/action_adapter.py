@@ -26,6 +26,10 @@ Feasibility against what the camera saw (``GraspFeasibility``), in this order:
    ``collision_margin``, at one of ``approach_checks`` poses from the pre-grasp
    (``pregrasp_distance`` back along grasp z, as the env's attempt) to the final pose.
 
+``BestGraspPolicy`` adds a fifth check: at most ``shape_collision_tolerance`` points of the other
+instances' estimated shapes, posed in the world (``estimate_clouds``), inside the grown boxes over
+the same approach poses (the depth image shows only their near side).
+
 Ranking: ``quality_weight * grasp quality + estimate_weight * estimate score + topdown_weight *
 max(0, -approach_z_world)`` (a top-down approach has approach_z_world = -1).
 """
@@ -59,6 +63,11 @@ class GraspFeasibility:
     quality_weight: float = 0.5
     estimate_weight: float = 0.25
     topdown_weight: float = 0.25
+    #: The other instances' estimated shapes, posed in the world (``estimate_clouds``), are a
+    #: second collision cloud: the camera sees only their near side, and the hand's 20 cm palm
+    #: hit their hidden parts. At most this many of their points may lie inside the (grown)
+    #: boxes; None skips the check.
+    shape_collision_tolerance: int | None = 0
 
 
 def scene_cloud(obs: dict, max_points: int = 20000) -> np.ndarray:
@@ -71,6 +80,17 @@ def scene_cloud(obs: dict, max_points: int = 20000) -> np.ndarray:
         rows, cols = rows[pick], cols[pick]
     camera_points = backproject(depth, np.asarray(obs["intrinsics"], np.float64), rows, cols).astype(np.float64)
     return apply(np.asarray(obs["camera_to_world"], np.float64), camera_points)
+
+
+def estimate_clouds(obs: dict) -> dict[int, np.ndarray]:
+    """{slot: (M, 3) float64 world points of its estimated shape} for every valid slot: the NOCS
+    shape ``obs["estimate"]["shape"]`` times the estimated scale, through ``object_to_world``."""
+    estimate = obs["estimate"]
+    clouds = {}
+    for slot in np.flatnonzero(np.asarray(obs["valid"])):
+        shape = np.asarray(estimate["shape"][slot], np.float64).reshape(-1, 3) * float(estimate["scale"][slot])
+        clouds[int(slot)] = apply(object_to_world(obs, int(slot)), shape)
+    return clouds
 
 
 def object_to_world(obs: dict, slot: int) -> np.ndarray:
@@ -115,12 +135,17 @@ class GraspActionAdapter:
         grasp_config: how grasp sets are generated from the estimates.
         feasibility: the checks and the ranking weights (module docstring).
         codec: world grasp <-> action (``encode``/``decode``); ``WorldActionCodec`` by default.
+        vertical_approach: also generate grasps approaching straight down in the world (the
+            estimate's pose turns world -z into the object frame; ``make_grasp_set``'s
+            ``extra_directions``). Off by default: on the oracle's 10 pile rounds it gave more
+            slipped grasps, not fewer.
     """
 
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
-                 codec=None):
+                 codec=None, vertical_approach: bool = False):
         self.action_space = action_space
+        self.vertical_approach = bool(vertical_approach)
         self.gripper = gripper
         self.grasp_config = grasp_config
         self.feasibility = feasibility
@@ -149,8 +174,9 @@ class GraspActionAdapter:
             return GraspSet.empty()
         estimate = obs["estimate"]
         category = CATEGORIES[int(np.asarray(obs["categories"])[slot])]
+        down = object_to_world(obs, slot)[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # world down, object frame
         return make_grasp_set(estimate["shape"][slot], float(estimate["scale"][slot]), category, self.gripper,
-                              self.grasp_config)
+                              self.grasp_config, extra_directions=down[None] if self.vertical_approach else None)
 
     def world_poses(self, obs: dict, slot: int, grasps: GraspSet) -> np.ndarray:
         """(G, 4, 4) grasp -> world poses of ``grasps`` of slot ``slot``."""

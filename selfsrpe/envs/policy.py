@@ -3,7 +3,9 @@ and the pose-free floor.
 
 ``BestGraspPolicy`` makes the grasp set of every valid slot from its estimate, ranks all grasps
 by ``GraspActionAdapter.scores`` and returns the first one, best first, that passes every
-feasibility check (at most ``max_cloud_checks`` cloud checks). Fallbacks, flagged in
+feasibility check (at most ``max_cloud_checks`` cloud checks; the cloud check is the observed
+depth cloud and, through ``GraspFeasibility.shape_collision_tolerance``, the other instances'
+estimated shapes posed in the world). Fallbacks, flagged in
 ``GraspChoice.fallback``:
 
 ``avoid`` (world poses, e.g. this episode's failed grasps) skips near-duplicates of them, so a
@@ -24,7 +26,8 @@ from collections.abc import Sequence
 import numpy as np
 from gymnasium import spaces
 
-from selfsrpe.envs.action_adapter import GraspActionAdapter, GraspFeasibility, WorldActionCodec, scene_cloud
+from selfsrpe.envs.action_adapter import (GraspActionAdapter, GraspFeasibility, WorldActionCodec, estimate_clouds,
+                                          scene_cloud)
 from selfsrpe.envs.grasp_sets import GraspSetConfig
 from selfsrpe.envs.observation_bridge import valid_slots
 from selfsrpe.geometry.transforms import rotation_angle
@@ -163,9 +166,18 @@ class BestGraspPolicy:
                                pose, width)
         candidates.sort(key=lambda c: (-c[0], c[1], c[2]))  # ties: lower slot, then lower index
         cloud = scene_cloud(obs, adapter.feasibility.max_scene_points)
+        shapes, others = estimate_clouds(obs), {}
+        shape_tolerance = adapter.feasibility.shape_collision_tolerance
         for score, slot, g, pose, width in candidates[:self.max_cloud_checks]:
-            if adapter.collision_count(pose, width, cloud) <= adapter.feasibility.collision_tolerance:
-                return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), g, score, True, None, pose, width)
+            if adapter.collision_count(pose, width, cloud) > adapter.feasibility.collision_tolerance:
+                continue
+            if shape_tolerance is not None:
+                if slot not in others:
+                    rest = [p for s, p in shapes.items() if s != slot]
+                    others[slot] = np.concatenate(rest) if rest else np.zeros((0, 3))
+                if len(others[slot]) and adapter.collision_count(pose, width, others[slot]) > shape_tolerance:
+                    continue
+            return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), g, score, True, None, pose, width)
         score, slot, g, pose, width = candidates[0]
         return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), g, score, False, "ignore_cloud", pose,
                            width)

@@ -72,3 +72,25 @@ def test_avoided_grasps_are_not_chosen_again():
     moved = np.linalg.norm(second.grasp_to_world[:3, 3] - first.grasp_to_world[:3, 3])
     turned = rotation_angle(second.grasp_to_world[:3, :3].T @ first.grasp_to_world[:3, :3])
     assert moved > policy.avoid_distance or turned > policy.avoid_angle
+
+
+def test_best_grasp_keeps_clear_of_the_other_estimated_shapes():
+    """Another instance's estimated shape (not in the depth image: its hidden side) put where the
+    chosen grasp's finger goes: the policy picks another grasp, unless that check is off."""
+    env = EstimatorWrapper(FakeGraspEnv(ground_truth=True), "oracle", shape_points=256)
+    obs, _ = env.reset(seed=0)
+    policy = BestGraspPolicy.from_env(env)
+    first = policy(obs)
+    other = next(int(s) for s in np.flatnonzero(obs["valid"]) if s != first.slot)
+    finger = first.grasp_to_world[:3, 3] + first.grasp_to_world[:3, 1] * (first.width / 2 + 0.005)
+    moved = {**obs, "estimate": {k: np.array(v, copy=True) for k, v in obs["estimate"].items()}}
+    estimate = moved["estimate"]
+    shape = estimate["shape"][other].astype(np.float64) * float(estimate["scale"][other])
+    centre_camera = estimate["rotation"][other].astype(np.float64) @ shape.mean(axis=0)
+    finger_camera = apply(np.linalg.inv(obs["camera_to_world"].astype(np.float64)), finger[None])[0]
+    estimate["translation"][other] = finger_camera - centre_camera
+    second = policy(moved)
+    assert second.feasible and second.fallback is None
+    assert not np.allclose(second.grasp_to_world, first.grasp_to_world)
+    policy.adapter.feasibility = type(policy.adapter.feasibility)(shape_collision_tolerance=None)
+    np.testing.assert_allclose(policy(moved).grasp_to_world, first.grasp_to_world)
