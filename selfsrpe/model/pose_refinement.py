@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import torch
 
 from simgen.config import ConfigError
-from selfsrpe.geometry.transforms import skew_torch
+from selfsrpe.geometry.transforms import rotation_about_y, skew_torch
 from selfsrpe.model.pose_score import ScoreConfig, visible_score
 
 
@@ -102,15 +103,6 @@ def refine_poses(shapes: torch.Tensor, rotations: torch.Tensor, translations: to
         return R[rows, best], t[rows, best], s[rows, best], values[rows, best]
 
 
-def yaw_turns(count: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """(count, 3, 3) rotations about the NOCS y axis by 360°·j/count, j = 0..count-1 (j = 0 first)."""
-    angle = torch.arange(count, dtype=torch.float64) * (2 * torch.pi / count)
-    c, s = torch.cos(angle), torch.sin(angle)
-    R = torch.zeros(count, 3, 3, dtype=torch.float64)
-    R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1.0, -s, c
-    return R.to(dtype)
-
-
 def refinement_starts(dist: torch.Tensor, pose_idx: torch.Tensor, scale_idx: torch.Tensor, rotations: torch.Tensor,
                       translations: torch.Tensor, scales: torch.Tensor, config: RefinementConfig,
                       score_candidates) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -134,7 +126,7 @@ def refinement_starts(dist: torch.Tensor, pose_idx: torch.Tensor, scale_idx: tor
     R, t, s = rotations[rows, pose_idx[pair]], translations[rows, pose_idx[pair]], scales[rows, scale_idx[pair]]
     if config.yaw_candidates > 1:
         n = config.yaw_candidates
-        turns = yaw_turns(n, R.dtype)
+        turns = torch.as_tensor(rotation_about_y(np.arange(n) * (2 * np.pi / n)), dtype=R.dtype)  # (n, 3, 3)
         R = (R[:, :, None] @ turns[None, None]).flatten(1, 2)  # (K, k n, 3, 3): R Ry, about the object's y
         t = t.repeat_interleave(n, dim=1)
         s = s.repeat_interleave(n, dim=1)

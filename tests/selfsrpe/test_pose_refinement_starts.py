@@ -5,8 +5,16 @@ from __future__ import annotations
 import pytest
 import torch
 
-from selfsrpe.model.pose_refinement import RefinementConfig, refinement_starts, yaw_turns
+import numpy as np
+
+from selfsrpe.geometry.transforms import rotation_about_y
+from selfsrpe.model.pose_refinement import RefinementConfig, refinement_starts
 from simgen.config import ConfigError
+
+
+def yaw_turns(n: int) -> torch.Tensor:
+    """The (n, 3, 3) turns that refinement_starts tries, 360/n degrees apart about y."""
+    return torch.as_tensor(rotation_about_y(np.arange(n) * (2 * np.pi / n)), dtype=torch.float32)
 
 
 def _pairs(g: int):
@@ -61,10 +69,6 @@ def test_yaw_candidates_turn_each_start_about_its_own_y_axis_and_keep_the_best_s
     assert torch.allclose((R[0, 1] @ yaw_turns(n))[:, :, 1], R[0, 1, :, 1].expand(n, 3), atol=1e-6)
 
 
-def test_yaw_turns_are_rotations_about_y_and_the_config_is_checked():
-    turns = yaw_turns(4)
-    assert torch.allclose(turns[0], torch.eye(3))
-    assert torch.allclose(turns @ turns.transpose(1, 2), torch.eye(3).expand(4, 3, 3), atol=1e-6)
-    assert torch.allclose(turns[1] @ torch.tensor([1.0, 0.0, 0.0]), torch.tensor([0.0, 0.0, -1.0]), atol=1e-6)
+def test_the_yaw_candidates_config_is_checked():
     with pytest.raises(ConfigError, match="yaw_candidates"):
         RefinementConfig(yaw_candidates=-1)
