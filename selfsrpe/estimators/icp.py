@@ -342,16 +342,17 @@ class IcpEstimator(PerViewEstimator):
 
     # -- preparation ---------------------------------------------------------------------------
 
-    def _model(self, category: str, prior: np.ndarray, cache: bool = True) -> _PriorModel:
-        """The prepared prior, cached by category and content (``cache`` False: prepared anew, not
-        kept, and without self-symmetries, which only the expansion step of ``register`` uses)."""
+    def _model(self, category: str, prior: np.ndarray, cache: bool = True, symmetries: bool = True) -> _PriorModel:
+        """The prepared prior, cached by category, content and ``symmetries`` (``cache`` False:
+        prepared anew and not kept). ``symmetries`` False skips the self-symmetry search, which
+        only the expansion step of ``register`` uses."""
         prior = np.asarray(prior, dtype=np.float64).reshape(-1, 3)
-        key = (category, prior.shape, hashlib.sha1(prior.tobytes()).hexdigest())
+        key = (category, prior.shape, hashlib.sha1(prior.tobytes()).hexdigest(), symmetries)
         model = self._models.get(key)
         if model is None:
             cfg = self.config
             tree = cKDTree(prior)
-            if cache:
+            if symmetries:
                 E, tau = near_symmetries(prior, tree, cfg.num_self_symmetries, category in cfg.symmetric_categories,
                                           cfg.workers)
             else:
@@ -535,7 +536,7 @@ class IcpEstimator(PerViewEstimator):
         """
         if category not in priors:
             raise KeyError(f"no shape prior for category {category!r}; have {sorted(priors)}")
-        model = self._model(category, priors[category], cache=cache)
+        model = self._model(category, priors[category], cache=cache, symmetries=False)
         P, N, _, s_bounds = self._prepare_cloud(points, normals, depth_context)
         full = self._cloud(P, N)
         R = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
