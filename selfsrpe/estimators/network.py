@@ -25,11 +25,13 @@ from simgen.config import ConfigError, as_plain_dict, load_dataclass, load_yaml_
 from simgen.dataset.observation_reader import ViewObservation
 from selfsrpe.data.batching import view_batch
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
+from selfsrpe.estimators.icp import IcpEstimator
 from selfsrpe.model.checkpoint import load_checkpoint
 from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
 from selfsrpe.model.network import SelfSRPE
 from selfsrpe.model.pose_score import up_in_camera
 from selfsrpe.randomness import item_generators, item_seed_sequence
+from selfsrpe.registration.visibility import DepthContext
 
 CHECKPOINT_NAME = "model.pt"
 
@@ -177,17 +179,17 @@ class NetworkEstimator(PerViewEstimator):
         gap = chamfer_squared(posed, batch.points, batch.mask)[:, 0]
         count = fitted.shape[1] + batch.mask.sum(1)
         rms = (gap / count).sqrt()
-        out, scale_out = [], scale
+        out = []
         for i in range(k):
             shape = result.shape[i].numpy()
             box_shape = shape if result.posed_shape is None else result.posed_shape[i].numpy()
             extent = box_shape.max(0) - box_shape.min(0)
             size = extent / max(float(np.linalg.norm(extent)), 1e-9)
-            scale = float(scale_out[i])
+            s_i = float(scale[i])
             out.append(InstanceEstimate(instance_id=int(view.instance_ids[i]), category=categories[i],
                                         rotation=rotation[i].numpy(), translation=translation[i].numpy(),
-                                        scale=scale, size=size, shape=shape,
-                                        score=float(np.exp(-float(rms[i]) / (0.05 * max(scale, 1e-6)))),
+                                        scale=s_i, size=size, shape=shape,
+                                        score=float(np.exp(-float(rms[i]) / (0.05 * max(s_i, 1e-6)))),
                                         posed_shape=None if result.posed_shape is None else box_shape))
         return out
 
@@ -199,9 +201,7 @@ class NetworkEstimator(PerViewEstimator):
         preparation is kept) on the instance's whole cloud, with the view's depth image for
         occlusion (``IcpEstimator.polish``); the rotations stay the network's."""
         if self._polisher is None:
-            from selfsrpe.estimators.icp import IcpEstimator
             self._polisher = IcpEstimator(workers=1)
-        from selfsrpe.registration.visibility import DepthContext
         context = DepthContext(np.asarray(view.depth, np.float64), np.asarray(view.intrinsics, np.float64))
         t_out, s_out = translation.clone(), scale.clone()
         for i, category in enumerate(categories):
