@@ -63,14 +63,30 @@ def phase_at(config: TrainingConfig, step: int) -> tuple[str, int]:
     return "refine", step - config.pretrain.steps
 
 
-def _distributed() -> tuple[int, int]:
+def _distributed() -> tuple[int, int, bool]:
+    """(rank, world size, whether this call started the process group and so must end it)."""
     if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1:
         import torch.distributed as dist
 
-        if not dist.is_initialized():
+        started = not dist.is_initialized()
+        if started:
             dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
+        return dist.get_rank(), dist.get_world_size(), started
+    return 0, 1, False
+
+
+def _end_distributed(finished: bool) -> None:
+    """End the process group this run started. After a finished run every process first waits for
+    the others (rank 0 is still writing the checkpoint when the others are done): a process that
+    exits while gloo's threads still talk to its peers aborts ("terminate called without an active
+    exception", SIGABRT), which failed a CI run."""
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        return
+    if finished:
+        dist.barrier()
+    dist.destroy_process_group()
 
 
 def _optimiser(model: SelfSRPE) -> torch.optim.Optimizer:
@@ -92,7 +108,7 @@ class Trainer:
                  data_format: str | None = None, import_seed: int | None = None):
         self.out, self.config, self.labels = Path(out), config, labels
         self.progress, self.stop_after = progress, stop_after
-        self.rank, self.world = _distributed()
+        self.rank, self.world, self.owns_process_group = _distributed()
         if config.threads:
             torch.set_num_threads(config.threads)
         saved = self.out / CONFIG_NAME
@@ -149,6 +165,7 @@ class Trainer:
                    disable=not self.progress or self.rank != 0)
         log = open(self.out / LOG_NAME, "a") if self.rank == 0 else None
         started = time.perf_counter()
+        finished = False
         try:
             while self.step < total:
                 phase, k = phase_at(cfg, self.step)
@@ -201,10 +218,13 @@ class Trainer:
             self._save()
             if self.step >= cfg.total_steps and self.rank == 0:
                 save_checkpoint(self.model, self.out / MODEL_NAME, {"step": self.step, **self.meta})
+            finished = True
         finally:
             bar.close()
             if log is not None:
                 log.close()
+            if self.owns_process_group:
+                _end_distributed(finished)
         return self.out
 
 
