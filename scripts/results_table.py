@@ -4,7 +4,8 @@
         --out out/results_tabletop [--upright | --no-upright] [--max-scenes N] [--skip-full]
 
 Rows: oracle, centroid, ICP, ICP with the upright signal (configs/icp_upright.yaml, when it
-exists and --upright), the pretrained base alone (RUN/pretrained.pt, paper ablation V3), the
+exists and --upright), ICP with the depth alignment along the rays as well (configs/
+icp_upright_ray_alignment.yaml; icp_ray_alignment.yaml with --no-upright), the pretrained base alone (RUN/pretrained.pt, paper ablation V3), the
 refined self-supervised model with the fast and the full sampler, and the supervised reference.
 Each row's report (metrics.json, metrics.md, curves) lands in OUT/<row>/; OUT/results.md holds the
 mean table (corrected protocol, with the nocs-protocol IoU50 beside it) and per-category tables;
@@ -64,6 +65,10 @@ def main(argv=None) -> int:
     rows = [("oracle", "oracle", None), ("centroid", "centroid", None), ("ICP", "icp", None)]
     if upright and (REPO / "configs" / "icp_upright.yaml").exists():
         rows.append(("ICP + upright", "icp", REPO / "configs" / "icp_upright.yaml"))
+    # the depth alignment along the rays that the shipped network applies (IcpConfig.ray_alignment)
+    aligned = REPO / "configs" / ("icp_upright_ray_alignment.yaml" if upright else "icp_ray_alignment.yaml")
+    if aligned.exists():
+        rows.append(("ICP + upright + ray alignment" if upright else "ICP + ray alignment", "icp", aligned))
     if (run / "pretrained.pt").exists():
         rows.append(("base model only (V3), fast", str(run / "pretrained.pt"), _network_config(tmp, "fast", upright)))
     rows.append(("self-supervised, fast", str(run / "model.pt"), _network_config(tmp, "fast", upright)))

@@ -75,6 +75,7 @@ from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.registration.hypotheses import box_expansions, distinct_hypotheses, near_symmetries, start_rotations
 from selfsrpe.registration.preprocess import cloud_normals, denoise_along_rays, median_spacing, robust_extent
 from selfsrpe.registration.solver import converged, plane_step, surface_distance, trim_weights
+from selfsrpe.registration.ray_alignment import along_ray_offset, shift_along_ray
 from selfsrpe.registration.visibility import (DepthContext, occluded_points, prior_normals, touches_border,
                                               visible_points)
 from simgen import CATEGORIES, Y_SYMMETRIC_CATEGORIES
@@ -133,6 +134,10 @@ class IcpConfig:
         symmetric_categories: categories whose hypotheses that differ only by a turn about the
             NOCS y axis are duplicates (when choosing distinct hypotheses); by default
             ``simgen.Y_SYMMETRIC_CATEGORIES``, the one list of them.
+        ray_alignment: after the pick, move the translation along the camera ray through it so
+            that the raw cloud's depth noise straddles the posed prior's facing surface
+            (``selfsrpe.registration.ray_alignment``; the median residual along the rays). Off
+            by default: exactly the estimates without it.
         seed: the base of every instance's seed sequence (with scene, view and instance id).
         workers: threads for the nearest-neighbour queries.
     """
@@ -163,6 +168,7 @@ class IcpConfig:
     confidence_scale: float = 0.05
     upright_weight: float = 0.0
     symmetric_categories: tuple[str, ...] = tuple(sorted(Y_SYMMETRIC_CATEGORIES))
+    ray_alignment: bool = False
     seed: int = 0
     workers: int = 2
 
@@ -524,7 +530,7 @@ class IcpEstimator(PerViewEstimator):
     def polish(self, points: np.ndarray, normals: np.ndarray | None, category: str, priors: dict[str, np.ndarray],
                rotations: np.ndarray, translations: np.ndarray, scales: np.ndarray,
                depth_context: DepthContext | None = None, iterations: int | None = None,
-               lock_rotation: bool = False, cache: bool = True) -> IcpResult:
+               lock_rotation: bool = False, cache: bool = True, ray_alignment: bool | None = None) -> IcpResult:
         """Fine ICP (step 5, both directions) of ``priors[category]`` from given hypotheses, and the
         pick by the cost of step 6 (no upright term: the hypotheses' rotations are kept close).
 
@@ -532,7 +538,8 @@ class IcpEstimator(PerViewEstimator):
         ``scales`` (H,) metres, camera frame, ``p_cam = s R p_nocs + t``. ``iterations``: default
         ``config.iterations``. ``lock_rotation``: refine scale and translation only. ``cache``:
         keep the prepared shape for later calls (False for one-off shapes such as a reconstruction).
-        Deterministic (no random choice).
+        ``ray_alignment``: align the picked pose along the ray (default ``config.ray_alignment``);
+        ``iterations`` 0 with it aligns the given pose only. Deterministic (no random choice).
         """
         if category not in priors:
             raise KeyError(f"no shape prior for category {category!r}; have {sorted(priors)}")
@@ -546,8 +553,20 @@ class IcpEstimator(PerViewEstimator):
                                  s_bounds, depth_context, lock_rotation)
         cost = self._evaluate(full, model, R, s, t, depth_context)["cost"]
         i = int(np.argmin(cost))
-        return IcpResult(rotation=R[i], translation=t[i], scale=float(s[i]), cost=float(cost[i]), costs=cost,
+        align = self.config.ray_alignment if ray_alignment is None else ray_alignment
+        translation = self._align_along_ray(points, model, R[i], s[i], t[i]) if align else t[i]
+        return IcpResult(rotation=R[i], translation=translation, scale=float(s[i]), cost=float(cost[i]), costs=cost,
                          selection_costs=cost)
+
+    @staticmethod
+    def _align_along_ray(points: np.ndarray, model: _PriorModel, R: np.ndarray, s: float, t: np.ndarray) -> np.ndarray:
+        """(3,) ``t`` moved along its camera ray by ``along_ray_offset`` of the raw cloud (distinct
+        points, not denoised: the denoising is not centred either) against the posed prior; ``t``
+        itself when the offset is undefined (too few facing points)."""
+        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        P = P[distinct_point_indices(P)]
+        offset = along_ray_offset(P, s * model.points @ R.T + t, model.normals @ R.T)
+        return t if offset is None else shift_along_ray(t, offset)
 
     def register(self, points: np.ndarray, model: _PriorModel, rng: np.random.Generator,
                  ctx: DepthContext | None = None, normals: np.ndarray | None = None,
@@ -612,5 +631,6 @@ class IcpEstimator(PerViewEstimator):
         cost = self._evaluate(full, model, R, s, t, ctx)["cost"]
         ranking = self._ranking(cost, R, s, up)
         i = int(np.argmin(ranking))
-        return IcpResult(rotation=R[i], translation=t[i], scale=float(s[i]), cost=float(cost[i]), costs=cost,
+        translation = self._align_along_ray(points, model, R[i], s[i], t[i]) if cfg.ray_alignment else t[i]
+        return IcpResult(rotation=R[i], translation=translation, scale=float(s[i]), cost=float(cost[i]), costs=cost,
                          selection_costs=ranking)

@@ -48,8 +48,9 @@ class NetworkEstimatorConfig:
     steps and learning rate and ``pose_shape``. refinement_distinct_poses, refinement_yaw_candidates:
     override where the refinement starts come from (``RefinementConfig``). polish_iterations: overrides
     ``ModelConfig.polish_iterations`` (rotation-locked ICP of scale and translation after
-    selection; 0 = off). Null keeps the checkpoint's value. seed: diffusion noise and point
-    subsampling, per view.
+    selection; 0 = off). ray_alignment: overrides ``ModelConfig.ray_alignment`` (the translation
+    moved along the camera ray to centre the depth noise on the posed shape). Null keeps the
+    checkpoint's value. seed: diffusion noise and point subsampling, per view.
     """
 
     sampler: str = "fast"
@@ -61,6 +62,7 @@ class NetworkEstimatorConfig:
     refinement_distinct_poses: bool | None = None
     refinement_yaw_candidates: int | None = None
     polish_iterations: int | None = None
+    ray_alignment: bool | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -117,7 +119,8 @@ class NetworkEstimator(PerViewEstimator):
                         refinement_learning_rate: float | None = None,
                         polish_iterations: int | None = None,
                         refinement_distinct_poses: bool | None = None,
-                        refinement_yaw_candidates: int | None = None) -> "NetworkEstimator":
+                        refinement_yaw_candidates: int | None = None,
+                        ray_alignment: bool | None = None) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
@@ -141,6 +144,8 @@ class NetworkEstimator(PerViewEstimator):
         if refinement_yaw_candidates is not None:
             cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(
                 cfg.refinement, yaw_candidates=int(refinement_yaw_candidates)))
+        if ray_alignment is not None:
+            cfg = dataclasses.replace(cfg, ray_alignment=bool(ray_alignment))
         model.config = cfg
         name = checkpoint.stem if checkpoint.name != CHECKPOINT_NAME else (checkpoint.parent.name or checkpoint.stem)
         return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint)
@@ -170,7 +175,7 @@ class NetworkEstimator(PerViewEstimator):
         result = self.model.estimate(batch, self.sampler, generator=generator, up=up)
         fitted = result.shape if result.posed_shape is None else result.posed_shape
         rotation, translation, scale = result.rotation, result.translation, result.scale
-        if self.model.config.polish_iterations > 0:
+        if self.model.config.polish_iterations > 0 or self.model.config.ray_alignment:
             # posing the prior: polish the dataset's whole prior (the batch holds a subsample of it)
             shapes = [priors[c] for c in categories] if result.posed_shape is not None else list(fitted.numpy())
             translation, scale = self._polish(view, shapes, result.posed_shape is not None, categories, rotation,
@@ -199,7 +204,8 @@ class NetworkEstimator(PerViewEstimator):
         """(K, 3) translations and (K,) scales refit by rotation-locked fine ICP of each posed shape
         (``shapes``: K arrays (M_i, 3), NOCS frame; ``cached``: they are the category priors, whose
         preparation is kept) on the instance's whole cloud, with the view's depth image for
-        occlusion (``IcpEstimator.polish``); the rotations stay the network's."""
+        occlusion (``IcpEstimator.polish``), then (``ray_alignment``) moved along their camera rays;
+        the rotations stay the network's."""
         if self._polisher is None:
             self._polisher = IcpEstimator(workers=1)
         context = DepthContext(np.asarray(view.depth, np.float64), np.asarray(view.intrinsics, np.float64))
@@ -209,7 +215,7 @@ class NetworkEstimator(PerViewEstimator):
             r = self._polisher.polish(view.points[i], view.normals[i], category, shape, rotation[i].numpy()[None],
                                       translation[i].numpy()[None], scale[i].numpy()[None], context,
                                       iterations=self.model.config.polish_iterations, lock_rotation=True,
-                                      cache=cached)
+                                      cache=cached, ray_alignment=self.model.config.ray_alignment)
             t_out[i] = torch.as_tensor(r.translation, dtype=t_out.dtype)
             s_out[i] = float(r.scale)
         return t_out, s_out

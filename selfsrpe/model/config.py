@@ -164,6 +164,10 @@ class ModelConfig:
     whole cloud and the depth image refit scale and translation only (``IcpEstimator.polish``,
     surface distances; ours, not the paper's). It runs in ``NetworkEstimator``, which has the
     view's depth image; ``SelfSRPE.estimate`` ignores it. 0 (the default) turns it off.
+    ray_alignment: after the polish (or alone), move each translation along its camera ray so that
+    the raw cloud's depth noise straddles the posed shape's facing surface
+    (``selfsrpe.registration.ray_alignment``; ours). Also in ``NetworkEstimator`` only; False
+    (the default) turns it off.
     """
 
     observed_points: int = 256
@@ -180,6 +184,7 @@ class ModelConfig:
     refinement: RefinementConfig = RefinementConfig()
     pose_shape: str = "reconstruction"
     polish_iterations: int = 0
+    ray_alignment: bool = False
 
     def __post_init__(self) -> None:
         if self.polish_iterations < 0:

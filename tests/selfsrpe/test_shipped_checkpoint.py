@@ -62,3 +62,8 @@ def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(cle
     assert (refinement.distinct_poses, refinement.yaw_candidates) == (False, 0)
     with pytest.raises(ConfigError, match="refinement_yaw_candidates"):
         NetworkEstimatorConfig(refinement_yaw_candidates=-2)
+    # the shipped model aligns its translations along the rays; a config turns that off
+    assert make_estimator(str(SHIPPED)).model.config.ray_alignment
+    off = tmp_path / "no_ray_alignment.yaml"
+    off.write_text("ray_alignment: false\n")
+    assert not make_estimator(str(SHIPPED), config=off).model.config.ray_alignment
