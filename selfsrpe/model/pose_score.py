@@ -29,7 +29,6 @@ import dataclasses
 
 import torch
 
-from selfsrpe.model.point_ops import pairwise_sq_dist
 from simgen.config import ConfigError
 
 SCORE_KINDS = ("chamfer", "visible")
@@ -103,6 +102,22 @@ def visible_mask(posed: torch.Tensor, scales: torch.Tensor, grid_cells: int = 14
     return (posed[..., 2] <= front) & (posed[..., 2] > 0)
 
 
+def _squared_distances(shape: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
+    """(K, h, M, N) squared distances between (K, h, M, 3) and (K, N, 3) points, one axis at a time.
+
+    The same float32 values, bit for bit, as summing the broadcast (K, h, M, N, 3) squared
+    differences, at 1.5-3x its speed on the CPU (no 5-D temporary, no reduction over a length-3
+    axis). Not the matmul form |a|^2 + |b|^2 - 2 a.b: its rounding depends on the matrix shapes, so
+    a training batch split over processes (other padding) could flip a winner-take-all near-tie and
+    break the equality of 1- and 2-process updates (tests/selfsrpe/test_training_distributed.py).
+    """
+    d = None
+    for axis in range(3):
+        diff = shape[..., axis, None] - observed[:, None, None, :, axis]
+        d = diff * diff if d is None else d + diff * diff
+    return d
+
+
 def visible_score(posed: torch.Tensor, scales: torch.Tensor, observed: torch.Tensor, observed_mask: torch.Tensor,
                   config: ScoreConfig, rotations: torch.Tensor | None = None, up: torch.Tensor | None = None,
                   chunk: int = 128) -> torch.Tensor:
@@ -129,9 +144,7 @@ def visible_score(posed: torch.Tensor, scales: torch.Tensor, observed: torch.Ten
     terms = []
     for start in range(0, posed.shape[1], chunk):  # bounded memory: K x chunk x M x N distances
         part, part_vis = shape[:, start:start + chunk], vis[:, start:start + chunk]
-        # matmul form of the squared distances (2-4x faster than broadcasting the differences on the
-        # CPU; points are centred and in RMS radii, so float32 round-off stays near 1e-7)
-        d = pairwise_sq_dist(part.flatten(1, 2), obs).view(*part.shape[:3], obs.shape[1]).clamp_max(cap)  # (K, h, M, N)
+        d = _squared_distances(part, obs).clamp_max(cap)  # (K, h, M, N)
         # observed -> visible shape; a hypothesis that shows nothing gets the cap everywhere
         obs_to_shape = d.masked_fill(~part_vis[..., None], cap).min(2).values  # (K, h, N)
         obs_term = (obs_to_shape * w[:, None]).sum(-1) / count[:, None]
