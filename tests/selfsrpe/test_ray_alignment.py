@@ -69,3 +69,25 @@ def test_polish_with_ray_alignment_undoes_an_offset_along_the_ray():
     assert np.linalg.norm(aligned.translation - t) < 0.004, aligned.translation - t
     np.testing.assert_array_equal(aligned.rotation, R)
     assert aligned.scale == pytest.approx(s)
+
+
+def test_icp_with_ray_alignment_centres_its_noisy_estimate():
+    """ICP on a can seen through kinect-like noise (3 % of the depth along the rays) sits too near the
+    camera; with ``ray_alignment`` the same registration moves only along the ray, nearer the truth
+    (by half here: ICP's own scale and rotation errors remain)."""
+    R, t = table_pose(45.0, 100.0, 40.0)
+    points, normals, _, _, _ = render("can", R, t, 0.2, num_points=1500)
+    noisy = points * np.random.default_rng(2).gamma(1000.0, 1.0 / 1000.0, size=(len(points), 1))
+    priors = {"can": prior("can")}
+    plain = IcpEstimator(IcpConfig(seed=0)).estimate_instance(noisy, None, "can", 1, priors,
+                                                              rng=np.random.default_rng(0))
+    aligned = IcpEstimator(IcpConfig(seed=0, ray_alignment=True)).estimate_instance(noisy, None, "can", 1, priors,
+                                                                                    rng=np.random.default_rng(0))
+    np.testing.assert_array_equal(aligned.rotation, plain.rotation)
+    assert aligned.scale == plain.scale
+    moved = aligned.translation - plain.translation
+    assert np.allclose(np.cross(moved, plain.translation), 0.0, atol=1e-9)  # along the ray only
+    ray = t / np.linalg.norm(t)
+    before, after = (plain.translation - t) @ ray, (aligned.translation - t) @ ray
+    print(f"along-ray error: {100 * before:.2f} cm without, {100 * after:.2f} cm with the alignment")
+    assert abs(after) < abs(before) - 0.005, (before, after)  # seen: -1.64 cm without, -0.85 cm with
