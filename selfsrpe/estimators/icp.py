@@ -74,8 +74,8 @@ from selfsrpe.data.clouds import distinct_point_indices
 from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.registration.hypotheses import box_expansions, distinct_hypotheses, near_symmetries, start_rotations
 from selfsrpe.registration.preprocess import cloud_normals, denoise_along_rays, median_spacing, robust_extent
-from selfsrpe.registration.solver import converged, plane_step, surface_distance, trim_weights
 from selfsrpe.registration.ray_alignment import along_ray_offset, shift_along_ray
+from selfsrpe.registration.solver import converged, plane_step, surface_distance, trim_weights
 from selfsrpe.registration.visibility import (DepthContext, occluded_points, prior_normals, touches_border,
                                               visible_points)
 from simgen import CATEGORIES, Y_SYMMETRIC_CATEGORIES
