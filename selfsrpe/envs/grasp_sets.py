@@ -192,6 +192,12 @@ def gripper_collides(q: np.ndarray, widths: np.ndarray, gripper: GripperGeometry
     return counts
 
 
+def _even_rows(total: int, count: int) -> np.ndarray:
+    """Indices of min(count, total) of ``total`` rows at an even stride, in order (no randomness)."""
+    n = min(count, total)
+    return (np.arange(n) * total) // n
+
+
 def densify(points: np.ndarray, neighbours: int, max_gap: float) -> np.ndarray:
     """(N + K, 3) ``points`` (N, 3) and the midpoints to each point's ``neighbours`` nearest
     neighbours that lie within ``max_gap`` times the median nearest-neighbour distance (no
@@ -218,7 +224,7 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     shape = np.asarray(shape, dtype=np.float64).reshape(-1, 3)
     if len(shape) == 0 or not scale > 0:
         return GraspSet.empty()
-    stride = (np.arange(min(config.shape_points, len(shape))) * len(shape)) // min(config.shape_points, len(shape))
+    stride = _even_rows(len(shape), config.shape_points)
     points = shape[stride] * float(scale)
     centre = (points.max(axis=0) + points.min(axis=0)) / 2
     diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
@@ -265,8 +271,7 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     quanta = np.ceil((contact + 2 * config.width_clearance) / config.width_quantum - 1e-9)
     widths = np.minimum(gripper.max_opening, quanta * config.width_quantum)
 
-    dense_stride = (np.arange(min(config.collision_points, len(shape))) * len(shape)) // min(
-        config.collision_points, len(shape))
+    dense_stride = _even_rows(len(shape), config.collision_points)
     dense = densify(shape[dense_stride] * float(scale), config.densify_neighbours, config.densify_max_gap) - centre
     collides = gripper_collides(q, widths, gripper, config.collision_margin) > 0  # the sparse points first: cheap
     rest = np.flatnonzero(~collides)
