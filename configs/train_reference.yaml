@@ -4,7 +4,9 @@
 # (rotation-locked ICP of scale and translation after selection, inference only) was added to the
 # shipped checkpoint afterwards (scripts/ship_checkpoint.py --polish-iterations 20), and so were the
 # refinement's distinct_poses and yaw_candidates (--distinct-poses --yaw-candidates 6), and
-# ray_alignment (the translation moved along the camera ray to centre the depth noise; --ray-alignment).
+# ray_alignment (the translation moved along the camera ray to centre the depth noise; --ray-alignment),
+# table_contact (upright boxes stretched down to the table at z = 0; --table-contact) and silhouette_width
+# (bottles and cans as wide as their outline; --silhouette-width bottle can).
 seed: 0
 model:
   score: {kind: visible, truncation: 0.5, grid_cells: 14, depth_tolerance: 0.06, upright_weight: 0.5, shape_weight: 0.25}
@@ -12,6 +14,8 @@ model:
   refinement: {steps: 40, learning_rate: 0.05, distinct_poses: true, yaw_candidates: 6}
   polish_iterations: 20
   ray_alignment: true
+  table_contact: true
+  silhouette_width: [bottle, can]
 pretrain:
   steps: 1000
   learning_rate: 0.001

@@ -5,7 +5,10 @@
 
 Rows: oracle, centroid, ICP, ICP with the upright signal (configs/icp_upright.yaml, when it
 exists and --upright), ICP with the depth alignment along the rays as well (configs/
-icp_upright_ray_alignment.yaml; icp_ray_alignment.yaml with --no-upright), the pretrained base alone (RUN/pretrained.pt, paper ablation V3), the
+icp_upright_ray_alignment.yaml; icp_ray_alignment.yaml with --no-upright), ICP with every extra
+signal of the shipped network (configs/icp_all_signals.yaml: also the table contact and the
+silhouette width; icp_all_signals_pile.yaml with --no-upright), the pretrained base alone
+(RUN/pretrained.pt, paper ablation V3), the
 refined self-supervised model with the fast and the full sampler, and the supervised reference.
 Each row's report (metrics.json, metrics.md, curves) lands in OUT/<row>/; OUT/results.md holds the
 mean table (corrected protocol, with the nocs-protocol IoU50 beside it) and per-category tables;
@@ -69,6 +72,10 @@ def main(argv=None) -> int:
     aligned = REPO / "configs" / ("icp_upright_ray_alignment.yaml" if upright else "icp_ray_alignment.yaml")
     if aligned.exists():
         rows.append(("ICP + upright + ray alignment" if upright else "ICP + ray alignment", "icp", aligned))
+    # ... and the table contact and silhouette width: every extra signal the shipped network uses
+    every = REPO / "configs" / ("icp_all_signals.yaml" if upright else "icp_all_signals_pile.yaml")
+    if every.exists():
+        rows.append(("ICP + all signals of the network", "icp", every))
     if (run / "pretrained.pt").exists():
         rows.append(("base model only (V3), fast", str(run / "pretrained.pt"), _network_config(tmp, "fast", upright)))
     rows.append(("self-supervised, fast", str(run / "model.pt"), _network_config(tmp, "fast", upright)))

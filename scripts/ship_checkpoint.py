@@ -3,10 +3,11 @@
     python scripts/ship_checkpoint.py --run out/ref1 --name selfsrpe_tabletop [--refinement-steps 30] [--pose-shape prior]
         [--refinement-learning-rate 0.05] [--shape-weight 0.25] [--polish-iterations 20]
         [--distinct-poses | --no-distinct-poses] [--yaw-candidates 6] [--ray-alignment | --no-ray-alignment]
+        [--table-contact | --no-table-contact] [--silhouette-width bottle can]
 
 Writes checkpoints/NAME.pt (the run's model.pt with ModelConfig.refinement steps and learning rate,
-score.shape_weight, pose_shape, polish_iterations and ray_alignment set as given: the inference settings the results table used) and
-checkpoints/NAME/ (config.yaml, log.jsonl, loss_curves.png of the run, and settings.json saying what
+score.shape_weight, pose_shape, polish_iterations, ray_alignment, table_contact and silhouette_width set as given: the
+inference settings the results table used) and checkpoints/NAME/ (config.yaml, log.jsonl, loss_curves.png of the run, and settings.json saying what
 was changed). ``--run`` may also name a shipped ``.pt`` to change its inference settings only: the
 folder's training files are kept and settings.json records the new overrides over the old ones.
 """
@@ -40,6 +41,10 @@ def main(argv=None) -> int:
     parser.add_argument("--yaw-candidates", type=int, help="refinement.yaw_candidates (0 = off)")
     parser.add_argument("--ray-alignment", action=argparse.BooleanOptionalAction, default=None,
                         help="ModelConfig.ray_alignment (selfsrpe/registration/ray_alignment.py)")
+    parser.add_argument("--table-contact", action=argparse.BooleanOptionalAction, default=None,
+                        help="ModelConfig.table_contact (selfsrpe/registration/table_contact.py)")
+    parser.add_argument("--silhouette-width", nargs="*", metavar="CATEGORY",
+                        help="ModelConfig.silhouette_width (selfsrpe/registration/silhouette_width.py); none = off")
     args = parser.parse_args(argv)
     run = Path(args.run)
     retune = run.suffix == ".pt"
@@ -63,6 +68,10 @@ def main(argv=None) -> int:
         cfg = dataclasses.replace(cfg, polish_iterations=args.polish_iterations)  # validated by ModelConfig
     if args.ray_alignment is not None:
         cfg = dataclasses.replace(cfg, ray_alignment=args.ray_alignment)
+    if args.table_contact is not None:
+        cfg = dataclasses.replace(cfg, table_contact=args.table_contact)
+    if args.silhouette_width is not None:
+        cfg = dataclasses.replace(cfg, silhouette_width=tuple(args.silhouette_width))  # validated by ModelConfig
     model.config = cfg
     out = REPO / "checkpoints"
     folder = out / args.name
@@ -70,7 +79,9 @@ def main(argv=None) -> int:
     overrides = {"refinement.steps": args.refinement_steps, "refinement.learning_rate": args.refinement_learning_rate,
                  "score.shape_weight": args.shape_weight, "pose_shape": args.pose_shape,
                  "polish_iterations": args.polish_iterations, "refinement.distinct_poses": args.distinct_poses,
-                 "refinement.yaw_candidates": args.yaw_candidates, "ray_alignment": args.ray_alignment}
+                 "refinement.yaw_candidates": args.yaw_candidates, "ray_alignment": args.ray_alignment,
+                 "table_contact": args.table_contact,
+                 "silhouette_width": args.silhouette_width}
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if retune:  # keep the training files and the run's name; later overrides win
         settings = json.loads((folder / "settings.json").read_text())

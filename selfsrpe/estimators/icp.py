@@ -75,6 +75,7 @@ from selfsrpe.estimators.base import InstanceEstimate, PerViewEstimator
 from selfsrpe.registration.hypotheses import box_expansions, distinct_hypotheses, near_symmetries, start_rotations
 from selfsrpe.registration.preprocess import cloud_normals, denoise_along_rays, median_spacing, robust_extent
 from selfsrpe.registration.ray_alignment import along_ray_offset, shift_along_ray
+from selfsrpe.registration.observed_box import fit_boxes_to_view
 from selfsrpe.registration.solver import converged, plane_step, surface_distance, trim_weights
 from selfsrpe.registration.visibility import (DepthContext, occluded_points, prior_normals, touches_border,
                                               visible_points)
@@ -138,6 +139,14 @@ class IcpConfig:
             that the raw cloud's depth noise straddles the posed prior's facing surface
             (``selfsrpe.registration.ray_alignment``; the median residual along the rays). Off
             by default: exactly the estimates without it.
+        table_contact: last, stretch an upright estimate's posed prior along its vertical NOCS
+            axis so that its top stays and its bottom touches the table, z = 0 of the view's
+            ``camera_to_world`` (``selfsrpe.registration.table_contact``; ``estimate_view`` only).
+            Off by default.
+        silhouette_width: categories (symmetric about NOCS y) whose upright estimates get their
+            horizontal NOCS axes rescaled to the observed outline's width across the view, after
+            the table contact (``selfsrpe.registration.silhouette_width``; ``estimate_view`` only).
+            Empty by default.
         seed: the base of every instance's seed sequence (with scene, view and instance id).
         workers: threads for the nearest-neighbour queries.
     """
@@ -169,6 +178,8 @@ class IcpConfig:
     upright_weight: float = 0.0
     symmetric_categories: tuple[str, ...] = tuple(sorted(Y_SYMMETRIC_CATEGORIES))
     ray_alignment: bool = False
+    table_contact: bool = False
+    silhouette_width: tuple[str, ...] = ()
     seed: int = 0
     workers: int = 2
 
@@ -177,6 +188,7 @@ class IcpConfig:
         object.__setattr__(self, "yaw_offsets_deg", tuple(float(a) for a in self.yaw_offsets_deg))
         object.__setattr__(self, "scale_bounds", tuple(float(b) for b in self.scale_bounds))
         object.__setattr__(self, "symmetric_categories", tuple(str(c) for c in self.symmetric_categories))
+        object.__setattr__(self, "silhouette_width", tuple(str(c) for c in self.silhouette_width))
         if not 1 <= self.num_start_rotations <= 60:
             raise ConfigError(f"num_start_rotations = {self.num_start_rotations}: accepted 1..60")
         if not self.yaw_offsets_deg:
@@ -188,6 +200,10 @@ class IcpConfig:
         unknown = sorted(set(self.symmetric_categories) - set(CATEGORIES))
         if unknown:
             raise ConfigError(f"symmetric_categories: unknown {unknown}; accepted {list(CATEGORIES)}")
+        wrong = sorted(set(self.silhouette_width) - Y_SYMMETRIC_CATEGORIES)
+        if wrong:
+            raise ConfigError(f"silhouette_width: {wrong} not symmetric about y; "
+                              f"accepted: {sorted(Y_SYMMETRIC_CATEGORIES)}")
         for key in ("coarse_points", "coarse_prior_points", "top_k"):
             if getattr(self, key) < 1:
                 raise ConfigError(f"{key} = {getattr(self, key)}: accepted >= 1")
@@ -316,12 +332,13 @@ class IcpEstimator(PerViewEstimator):
         """Per instance, with the view's depth image to tell occluded prior points from missing ones."""
         context = DepthContext(np.asarray(view.depth, dtype=np.float64), np.asarray(view.intrinsics, np.float64))
         up = up_in_camera(getattr(view, "camera_to_world", None)) if self.config.upright_weight > 0 else None
-        return [
+        estimates = [
             self.estimate_instance(view.points[k], view.normals[k], str(view.categories[k]),
                                    int(view.instance_ids[k]), priors, depth_context=context,
                                    rng=self.instance_rng(scene_index, view_index, int(view.instance_ids[k])), up=up)
             for k in range(len(view.instance_ids))
         ]
+        return fit_boxes_to_view(estimates, view, self.config.table_contact, self.config.silhouette_width)
 
     def estimate_instance(self, points, normals, category, instance_id, priors,
                           depth_context: DepthContext | None = None, *, rng: np.random.Generator,

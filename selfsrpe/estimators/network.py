@@ -31,6 +31,7 @@ from selfsrpe.model.hypotheses import chamfer_squared, pose_shapes
 from selfsrpe.model.network import SelfSRPE
 from selfsrpe.model.pose_score import up_in_camera
 from selfsrpe.randomness import item_generators, item_seed_sequence
+from selfsrpe.registration.observed_box import fit_boxes_to_view
 from selfsrpe.registration.visibility import DepthContext
 
 CHECKPOINT_NAME = "model.pt"
@@ -49,8 +50,10 @@ class NetworkEstimatorConfig:
     override where the refinement starts come from (``RefinementConfig``). polish_iterations: overrides
     ``ModelConfig.polish_iterations`` (rotation-locked ICP of scale and translation after
     selection; 0 = off). ray_alignment: overrides ``ModelConfig.ray_alignment`` (the translation
-    moved along the camera ray to centre the depth noise on the posed shape). Null keeps the
-    checkpoint's value. seed: diffusion noise and point subsampling, per view.
+    moved along the camera ray to centre the depth noise on the posed shape). table_contact:
+    overrides ``ModelConfig.table_contact`` (upright boxes stretched down to the table).
+    silhouette_width: overrides ``ModelConfig.silhouette_width`` (categories whose width is refit to
+    the observed outline; [] turns it off). Null keeps the checkpoint's value. seed: diffusion noise and point subsampling, per view.
     """
 
     sampler: str = "fast"
@@ -63,6 +66,8 @@ class NetworkEstimatorConfig:
     refinement_yaw_candidates: int | None = None
     polish_iterations: int | None = None
     ray_alignment: bool | None = None
+    table_contact: bool | None = None
+    silhouette_width: tuple[str, ...] | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -120,7 +125,9 @@ class NetworkEstimator(PerViewEstimator):
                         polish_iterations: int | None = None,
                         refinement_distinct_poses: bool | None = None,
                         refinement_yaw_candidates: int | None = None,
-                        ray_alignment: bool | None = None) -> "NetworkEstimator":
+                        ray_alignment: bool | None = None,
+                        table_contact: bool | None = None,
+                        silhouette_width: tuple[str, ...] | None = None) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
@@ -146,6 +153,10 @@ class NetworkEstimator(PerViewEstimator):
                 cfg.refinement, yaw_candidates=int(refinement_yaw_candidates)))
         if ray_alignment is not None:
             cfg = dataclasses.replace(cfg, ray_alignment=bool(ray_alignment))
+        if table_contact is not None:
+            cfg = dataclasses.replace(cfg, table_contact=bool(table_contact))
+        if silhouette_width is not None:
+            cfg = dataclasses.replace(cfg, silhouette_width=tuple(silhouette_width))  # validated by ModelConfig
         model.config = cfg
         name = checkpoint.stem if checkpoint.name != CHECKPOINT_NAME else (checkpoint.parent.name or checkpoint.stem)
         return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint)
@@ -196,7 +207,7 @@ class NetworkEstimator(PerViewEstimator):
                                         scale=s_i, size=size, shape=shape,
                                         score=float(np.exp(-float(rms[i]) / (0.05 * max(s_i, 1e-6)))),
                                         posed_shape=None if result.posed_shape is None else box_shape))
-        return out
+        return fit_boxes_to_view(out, view, self.model.config.table_contact, self.model.config.silhouette_width)
 
     def _polish(self, view: ViewObservation, shapes: list[np.ndarray], cached: bool, categories: list[str],
                 rotation: torch.Tensor, translation: torch.Tensor, scale: torch.Tensor

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.config import ConfigError, load_dataclass, load_yaml_mapping
 from selfsrpe.diffusion.schedule import ScheduleConfig
 from selfsrpe.model.pose_refinement import RefinementConfig
@@ -168,6 +169,14 @@ class ModelConfig:
     the raw cloud's depth noise straddles the posed shape's facing surface
     (``selfsrpe.registration.ray_alignment``; ours). Also in ``NetworkEstimator`` only; False
     (the default) turns it off.
+    table_contact: last, stretch each upright estimate's posed shape along its vertical NOCS axis
+    so that its top stays and its bottom touches the table, z = 0 of the view's
+    ``camera_to_world`` (``selfsrpe.registration.table_contact``; ours). ``NetworkEstimator`` only;
+    False (the default) turns it off.
+    silhouette_width: categories (symmetric about NOCS y) whose upright estimates get their
+    horizontal NOCS axes rescaled to the observed outline's width across the view, after the
+    table contact (``selfsrpe.registration.silhouette_width``; ours). ``NetworkEstimator`` only;
+    empty (the default) turns it off.
     """
 
     observed_points: int = 256
@@ -185,8 +194,15 @@ class ModelConfig:
     pose_shape: str = "reconstruction"
     polish_iterations: int = 0
     ray_alignment: bool = False
+    table_contact: bool = False
+    silhouette_width: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "silhouette_width", tuple(str(c) for c in self.silhouette_width))
+        wrong = sorted(set(self.silhouette_width) - Y_SYMMETRIC_CATEGORIES)
+        if wrong:
+            raise ConfigError(f"silhouette_width: {wrong} not symmetric about y; "
+                              f"accepted: {sorted(Y_SYMMETRIC_CATEGORIES)}")
         if self.polish_iterations < 0:
             raise ConfigError(f"polish_iterations: must be >= 0 (0 = off), got {self.polish_iterations}")
         if self.pose_shape not in ("reconstruction", "prior"):

@@ -67,3 +67,10 @@ def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(cle
     off = tmp_path / "no_ray_alignment.yaml"
     off.write_text("ray_alignment: false\n")
     assert not make_estimator(str(SHIPPED), config=off).model.config.ray_alignment
+    # ... and so do the table contact and the silhouette width of bottles and cans
+    shipped = make_estimator(str(SHIPPED)).model.config
+    assert shipped.table_contact and shipped.silhouette_width == ("bottle", "can")
+    boxes_off = tmp_path / "no_box_steps.yaml"
+    boxes_off.write_text("table_contact: false\nsilhouette_width: []\n")
+    plain = make_estimator(str(SHIPPED), config=boxes_off).model.config
+    assert not plain.table_contact and plain.silhouette_width == ()

@@ -1,0 +1,30 @@
+"""The box steps that follow a pose fit, applied to one view's estimates: the table contact
+(``table_contact``) and the silhouette width (``silhouette_width``). One place for ICP and the network.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from selfsrpe.estimators.base import InstanceEstimate
+from selfsrpe.registration.silhouette_width import fit_silhouette_width
+from selfsrpe.registration.table_contact import rest_on_table
+
+
+def fit_boxes_to_view(estimates: list[InstanceEstimate], view, table_contact: bool,
+                      width_categories: tuple[str, ...]) -> list[InstanceEstimate]:
+    """Per estimate: first the table contact (when ``table_contact``), then the silhouette width
+    (for categories in ``width_categories``), from the view's ``camera_to_world`` and the
+    instance's observed points (``view.points`` at the index of its ``instance_id``)."""
+    if not table_contact and not width_categories:
+        return estimates
+    c2w = np.asarray(view.camera_to_world, np.float64)
+    index = {int(i): k for k, i in enumerate(view.instance_ids)}
+    out = []
+    for e in estimates:
+        if table_contact:
+            e = rest_on_table(e, c2w)
+        if e.category in width_categories:
+            e = fit_silhouette_width(e, view.points[index[e.instance_id]], c2w)
+        out.append(e)
+    return out
