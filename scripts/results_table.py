@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -41,6 +42,19 @@ def _network_config(tmp: Path, sampler: str, upright: bool) -> Path:
     path = tmp / f"network_{sampler}_{'up' if upright else 'noup'}.yaml"
     path.write_text(f"sampler: {sampler}\n" + ("" if upright else "upright_weight: 0.0\n") + NETWORK_SETTINGS)
     return path
+
+
+def _store_row(path: Path, label: str, entry: dict) -> dict:
+    """Add one row to ``path`` (results.json) as it is on disk now, atomically, and return the rows.
+
+    Re-read before every write, so that two runs filling different rows of one table (one per core)
+    do not drop each other's rows."""
+    results = json.loads(path.read_text()) if path.exists() else {}
+    results[label] = entry
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(results, indent=1))
+    os.replace(tmp, path)
+    return results
 
 
 def main(argv=None) -> int:
@@ -94,15 +108,16 @@ def main(argv=None) -> int:
         scenes = args.full_max_scenes if label.endswith(", full") and args.full_max_scenes else args.max_scenes
         result = evaluate_estimator(estimator, args.data, folder, max_scenes=scenes, overlay_scenes=2)
         metrics = json.loads((folder / "metrics.json").read_text())
-        results[label] = {"estimator": name, "config": None if config is None else Path(config).read_text(),
-                          "mean": metrics["mean"], "nocs_mean": metrics["protocols"]["nocs"]["mean"],
-                          "per_category": metrics["per_category"], "scenes": metrics["scenes"],
-                          "objects": metrics["objects"], "seconds_per_object": metrics["seconds_per_object"],
-                          "report": str(folder)}
-        (out / "results.json").write_text(json.dumps(results, indent=1))
+        entry = {"estimator": name, "config": None if config is None else Path(config).read_text(),
+                 "mean": metrics["mean"], "nocs_mean": metrics["protocols"]["nocs"]["mean"],
+                 "per_category": metrics["per_category"], "scenes": metrics["scenes"],
+                 "objects": metrics["objects"], "seconds_per_object": metrics["seconds_per_object"],
+                 "report": str(folder)}
+        results = _store_row(out / "results.json", label, entry)
         print(f"{label}: " + ", ".join(f"{m} {metrics['mean'][m]:.1f}" for m in METRICS if m in metrics["mean"]),
               flush=True)
         del result
+    results = json.loads((out / "results.json").read_text()) if (out / "results.json").exists() else {}
     lines = [f"Held-out set `{args.data}`; AP in %, corrected protocol; CD: shape Chamfer ×10⁻³ (NOCS units).", "",
              "| estimator | " + " | ".join(HEAD) + " | s/object |", "|---|" + "---:|" * (len(HEAD) + 1)]
     for label, r in results.items():
