@@ -122,6 +122,10 @@ class DenoiserConfig:
     about 1.3 rad over T = 100 steps; the transformer's 10000 suits T = 1000 and would leave
     half the channels nearly constant here. The paper prints 1 / 10^(i/d), whose frequencies all
     lie in [0.32, 1] rad per step; a base of 10 ** 0.5 gives that spread.
+    prior_offsets: ours, 0 (the default) = off, the paper's network. With k > 0, the offsets from
+    each point of x_t to its k nearest prior points (NOCS frame, nearest first) join the input of
+    the point embedding and of the head: the radial layers see distances only, so without them the
+    head has to infer from x_t's absolute position in which direction the surface lies.
     """
 
     channels: int = 32
@@ -131,8 +135,11 @@ class DenoiserConfig:
     time_channels: int = 32
     time_frequency_base: float = 100.0
     downsampling: str = "fps"
+    prior_offsets: int = 0
 
     def __post_init__(self) -> None:
+        if self.prior_offsets < 0:
+            raise ConfigError(f"denoiser.prior_offsets: must be >= 0 (0 = off), got {self.prior_offsets}")
         if self.downsampling not in ("fps", "uniform"):
             raise ConfigError(f"denoiser.downsampling: unknown mode {self.downsampling!r}; accepted: fps, uniform")
         if not self.radii or any(r <= 0 for r in self.radii):

@@ -10,7 +10,9 @@ the seed cloud at every level and is never diffused. Structure (Fig. 2, bottom):
   over the x points and the prior (the prior points are the seeds);
 - four ORT-Deconv blocks: features of the coarser level interpolated to the finer one (inverse
   distance, 3 nearest), concatenated with that level's skip connection, fused, then the same
-  SE(3) block; and a shared MLP head on (features, x_t) -> eps.
+  SE(3) block; and a shared MLP head on (features, x_t) -> eps. With ``prior_offsets`` k > 0
+  (ours), the offsets from each x_t point to its k nearest prior points join x_t at the point
+  embedding and at the head.
 
 ``RefinedDenoiser`` is the refinement phase (ControlNet, Zhang et al. 2023): the pretrained
 network is locked, a trainable copy of its four down stages takes its input features plus a 1x1
@@ -146,17 +148,28 @@ class Denoiser(nn.Module):
         c = config.channels
         # Ablations of the ε-network's blocks follow the encoder's; seeds are the prior itself here.
         ablation = dataclasses.replace(ablation, seed_points=True)
-        self.point_embedding = shared_mlp([3, c, c])
+        self.prior_offsets = config.prior_offsets
+        offsets = 3 * config.prior_offsets
+        self.point_embedding = shared_mlp([3 + offsets, c, c])
         self.prior_embedding = shared_mlp([3, c, c])
         self.time_embedding = TimeEmbedding(config.time_channels, c, config.time_frequency_base)
         self.down = nn.ModuleList(DownStage(config, r, ablation) for r in config.radii)
         self.up = nn.ModuleList(DeconvStage(config, r, ablation) for r in reversed(config.radii))
-        self.head = shared_mlp([c + 3, c, c, 3], final_activation=False)
+        self.head = shared_mlp([c + 3 + offsets, c, c, 3], final_activation=False)
+
+    def point_inputs(self, x_t: torch.Tensor, prior_xyz: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3 + 3k): x_t, then (``prior_offsets`` k > 0) the offsets to its k nearest prior
+        points, nearest first."""
+        if not self.prior_offsets:
+            return x_t
+        idx, _ = knn(x_t, prior_xyz, min(self.prior_offsets, prior_xyz.shape[1]))
+        offsets = gather_points(prior_xyz, idx) - x_t[:, :, None]
+        return torch.cat([x_t, offsets.flatten(2)], -1)
 
     def embed(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor) -> tuple[Level, torch.Tensor]:
         """The level-0 features and the (B, C) time embedding."""
         time = self.time_embedding(t)
-        level = Level(xyz=x_t, features=self.point_embedding(x_t) + time[:, None],
+        level = Level(xyz=x_t, features=self.point_embedding(self.point_inputs(x_t, prior_xyz)) + time[:, None],
                       prior_features=self.prior_embedding(prior_xyz) + time[:, None])
         return level, time
 
@@ -186,7 +199,7 @@ class Denoiser(nn.Module):
         current = levels[-1]
         for stage, skip in zip(self.up, reversed(levels[:-1])):
             current = stage(current, skip, prior_xyz, time)
-        return self.head(torch.cat([current.features, x_t], -1))
+        return self.head(torch.cat([current.features, self.point_inputs(x_t, prior_xyz)], -1))
 
     def forward(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         level, time = self.embed(x_t, prior_xyz, t)

@@ -310,3 +310,28 @@ def test_initial_weights_follow_the_seed_and_leave_the_global_generator_alone():
     assert torch.equal(torch.random.get_rng_state(), state), "initialisation moved torch's global generator"
     assert all(torch.equal(a[k], b[k]) for k in a), "same seed, different initial weights"
     assert any(not torch.equal(a[k], c[k]) for k in a if a[k].is_floating_point()), "the seed is ignored"
+
+
+def test_prior_offsets_give_the_denoiser_the_direction_to_the_prior():
+    """``denoiser.prior_offsets``: x_t and its offsets to the k nearest prior points enter the point
+    embedding and the head (nearest first), and the refined network still starts at the pretrained one."""
+    from selfsrpe.model.config import DenoiserConfig
+
+    cfg = dataclasses.replace(TINY, denoiser=dataclasses.replace(TINY.denoiser, prior_offsets=4))
+    torch.manual_seed(0)
+    model = SelfSRPE(cfg).eval()
+    x_t, priors, t = _inputs()
+    inputs = model.denoiser.point_inputs(x_t, priors)
+    assert inputs.shape == (2, TINY.shape_points, 3 + 12)
+    torch.testing.assert_close(inputs[..., :3], x_t)
+    nearest = ((priors[:, None] - x_t[:, :, None]) ** 2).sum(-1).argmin(-1)
+    expected = torch.gather(priors, 1, nearest[..., None].expand(-1, -1, 3)) - x_t
+    torch.testing.assert_close(inputs[..., 3:6], expected)
+    before = model.epsilon(x_t, t, priors)
+    assert before.shape == x_t.shape and torch.isfinite(before).all()
+    model.start_refinement()
+    latent = torch.randn(2, TINY.encoder.latent_channels)
+    assert torch.equal(model.epsilon(x_t, t, priors, latent), before)
+    with pytest.raises(ConfigError, match="prior_offsets"):
+        DenoiserConfig(prior_offsets=-1)
+    assert DenoiserConfig().prior_offsets == 0  # off by default: the paper's network, old checkpoints load
