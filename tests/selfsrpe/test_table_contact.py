@@ -96,7 +96,8 @@ def test_tilted_stacked_and_flat_objects_are_left_as_they_are():
     c2w = camera_looking_down()
     tilted = upright_estimate(c2w, 0.01, tilt_deg=40.0)
     assert rest_on_table(tilted, c2w) is tilted
-    assert rest_on_table(upright_estimate(c2w, 0.01, tilt_deg=20.0), c2w) is not tilted  # within 25 degrees
+    leaning = upright_estimate(c2w, 0.01, tilt_deg=20.0)  # within 25 degrees: it moves
+    assert rest_on_table(leaning, c2w) is not leaning
     stacked = upright_estimate(c2w, 0.09)  # on top of a neighbour, 9 cm up
     assert rest_on_table(stacked, c2w) is stacked
     assert table_contact_factor(stacked.shape, stacked.rotation, stacked.translation, stacked.scale, c2w,
