@@ -86,7 +86,7 @@ def estimates_to_slots(estimates: list[InstanceEstimate], obs: dict, max_instanc
         out["translation"][k] = e.translation
         out["scale"][k] = max(e.scale, 0.0)
         out["size"][k] = np.maximum(e.size, 0.0)
-        out["shape"][k] = resample_shape(e.shape if e.posed_shape is None else e.posed_shape, M)
+        out["shape"][k] = resample_shape(e.box_shape, M)
         out["score"][k] = np.clip(e.score, 0.0, 1.0)
     return out
 

@@ -65,6 +65,12 @@ class InstanceEstimate:
         self.score = float(self.score)
 
     @property
+    def box_shape(self) -> np.ndarray:
+        """(P, 3) the NOCS-frame shape the pose and box were fitted to: ``posed_shape`` when set,
+        else ``shape``."""
+        return self.shape if self.posed_shape is None else self.posed_shape
+
+    @property
     def nocs_to_camera(self) -> np.ndarray:
         """(4, 4) similarity transform p_cam = T @ [p_nocs, 1]."""
         T = np.eye(4)

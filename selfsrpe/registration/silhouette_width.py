@@ -57,8 +57,7 @@ def silhouette_width_ratio(estimate: InstanceEstimate, points: np.ndarray, camer
     if norm < 1e-9:
         return None  # looking straight down: every horizontal direction is across the view
     across /= norm
-    shape = estimate.shape if estimate.posed_shape is None else estimate.posed_shape
-    posed = estimate.scale * np.asarray(shape, np.float64) @ estimate.rotation.T + centre
+    posed = estimate.scale * np.asarray(estimate.box_shape, np.float64) @ estimate.rotation.T + centre
     low, high = percentile, 100.0 - percentile
     observed = np.percentile(across_view(points, centre, across), [low, high])
     model = np.percentile(across_view(posed, centre, across), [low, high])

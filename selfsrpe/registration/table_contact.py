@@ -81,8 +81,7 @@ def stretch_estimate(estimate: InstanceEstimate, stretch: np.ndarray, translatio
     taking the change, so ``scale * rotation @ shape`` is the stretched posed shape (about the NOCS
     origin) and ``scale * size`` its bounding box.
     """
-    box_shape = estimate.shape if estimate.posed_shape is None else estimate.posed_shape
-    extent = np.ptp(box_shape, axis=0).astype(np.float64)
+    extent = np.ptp(estimate.box_shape, axis=0).astype(np.float64)
     diagonal, new_diagonal = float(np.linalg.norm(extent)), float(np.linalg.norm(extent * stretch))
     renorm = np.asarray(stretch, np.float64) * (diagonal / new_diagonal)
 
@@ -103,8 +102,7 @@ def rest_on_table(estimate: InstanceEstimate, camera_to_world: np.ndarray, max_t
     The box shape is ``estimate.posed_shape`` when set, else ``estimate.shape``; both shapes get the
     same stretch (``stretch_estimate``). Returns the estimate itself when it is left as it is.
     """
-    box_shape = estimate.shape if estimate.posed_shape is None else estimate.posed_shape
-    found = table_contact_factor(box_shape, estimate.rotation, estimate.translation, estimate.scale,
+    found = table_contact_factor(estimate.box_shape, estimate.rotation, estimate.translation, estimate.scale,
                                  camera_to_world, max_tilt_deg, max_gap)
     if found is None:
         return estimate
@@ -115,7 +113,6 @@ def rest_on_table(estimate: InstanceEstimate, camera_to_world: np.ndarray, max_t
     # a tilted axis stretches a little sideways too: the last of the gap goes along world up
     c2w = np.asarray(camera_to_world, np.float64)
     up_cam = c2w[2, :3]
-    box = out.shape if out.posed_shape is None else out.posed_shape
-    bottom = float(((out.scale * box.astype(np.float64) @ out.rotation.T + out.translation) @ up_cam).min()
+    bottom = float(((out.scale * out.box_shape.astype(np.float64) @ out.rotation.T + out.translation) @ up_cam).min()
                    + c2w[2, 3])
     return dataclasses.replace(out, translation=out.translation - bottom * up_cam)
