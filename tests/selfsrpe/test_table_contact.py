@@ -189,3 +189,20 @@ def test_the_box_steps_are_configurable_and_check_their_categories(tmp_path):
     with pytest.raises(ConfigError, match="silhouette_width.*laptop"):
         ModelConfig(silhouette_width=("laptop",))
 
+
+
+def test_across_view_ignores_moves_along_the_rays():
+    """A point's coordinate across the view depends on its pixel only: moving it along its own ray (what
+    the depth noise does) leaves it unchanged, while the same move across the ray does not."""
+    from selfsrpe.registration.silhouette_width import across_view
+
+    rng = np.random.default_rng(5)
+    centre = np.array([0.25, -0.05, 0.8])
+    points = centre + rng.uniform(-0.05, 0.05, (200, 3))
+    direction = np.cross([0.0, -1.0, 0.0], centre)
+    direction /= np.linalg.norm(direction)
+    moved = points * rng.uniform(0.9, 1.1, (200, 1))  # each point along its own ray
+    np.testing.assert_allclose(across_view(moved, centre, direction), across_view(points, centre, direction),
+                               atol=1e-12)
+    sideways = points + 0.01 * direction
+    assert np.all(np.abs(across_view(sideways, centre, direction) - across_view(points, centre, direction)) > 1e-3)
