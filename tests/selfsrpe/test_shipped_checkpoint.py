@@ -74,3 +74,19 @@ def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(cle
     boxes_off.write_text("table_contact: false\nsilhouette_width: []\n")
     plain = make_estimator(str(SHIPPED), config=boxes_off).model.config
     assert not plain.table_contact and plain.silhouette_width == ()
+
+
+def test_probe_decoder_shows_the_shipped_base_network_denoising(clean_dataset):
+    """scripts/probe_decoder.py on the shipped checkpoint: the base network's one-step x0 estimate
+    beats the noisy input at mid timesteps (an untrained eps-network, predicting about zero, gives
+    the noisy input back), and the report carries every column."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("probe_decoder", SHIPPED.parents[1] / "scripts" / "probe_decoder.py")
+    probe_decoder = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe_decoder)
+    report = probe_decoder.probe(SHIPPED, clean_dataset, shapes=1, stretch=(0.8, 1.25), seed=0)
+    assert set(report["one_step"]) == set(report["noisy"]) == {str(t) for t in probe_decoder.TIMESTEPS}
+    for t in ("8", "12"):
+        assert report["one_step"][t] < 0.6 * report["noisy"][t], report
+    assert report["ddim"] > 0 and report["prior"] > 0

@@ -1,0 +1,109 @@
+"""How well a checkpoint's base ε-network denoises, measured on stretched category priors.
+
+    python scripts/probe_decoder.py --checkpoint out/ref_sw025/pretrained.pt --data data/val2_tabletop
+
+The targets are the self-renders' shapes (``selfsrpe.training.self_render``): each category prior
+stretched per axis by a factor drawn from ``--stretch`` and re-normalised (NOCS convention). Only
+the priors of ``--data`` are read, no ground truth. For ``--shapes`` targets per category the
+script reports, as Chamfer distances x 1e3 (``selfsrpe.evaluation.errors.chamfer_distance``; the
+reconstruction's ``shape_points`` points against the whole stretched prior):
+
+- ``one_step``: per timestep t, the network's x0 estimate from x_t = q(x_t | target), that is
+  (x_t - sqrt(1 - alpha_bar_t) eps_hat) / sqrt(alpha_bar_t);
+- ``noisy``: the same without the network, x_t / sqrt(alpha_bar_t) (what denoising must beat);
+- ``ddim``: the few-step sampler's reconstruction from the prior's forward marginal at T, as at
+  inference (``SelfSRPE.reconstruct``, ``fast``);
+- ``prior``: the unstretched prior, subsampled to the same number of points: what a decoder that
+  ignored the target entirely would score.
+
+The base network (``model.denoiser``) is probed in both phases: the refined one needs an
+observation's latent, which a stretched prior does not have. Prints JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from selfsrpe.diffusion.sampler import initial_points, sample_ddim  # noqa: E402
+from selfsrpe.evaluation.errors import chamfer_distance  # noqa: E402
+from selfsrpe.model.checkpoint import load_checkpoint  # noqa: E402
+from simgen.dataset.formats import open_observations  # noqa: E402
+
+TIMESTEPS = (1, 2, 3, 5, 8, 12, 20, 40, 70)
+
+
+def stretched_prior(prior: np.ndarray, low: float, high: float, rng: np.random.Generator) -> np.ndarray:
+    """(N, 3) ``prior`` stretched per axis by factors in [low, high], re-centred on its box and
+    scaled to a unit box diagonal."""
+    shape = prior * rng.uniform(low, high, 3)
+    lo, hi = shape.min(0), shape.max(0)
+    return (shape - (lo + hi) / 2) / np.linalg.norm(hi - lo)
+
+
+@torch.no_grad()
+def probe(checkpoint: Path, data: Path, shapes: int, stretch: tuple[float, float], seed: int) -> dict:
+    model, _ = load_checkpoint(checkpoint)
+    model.eval()
+    priors = open_observations(data, "native").priors()
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(seed)
+    m, r = model.config.shape_points, model.config.prior_points
+    schedule = model.schedule
+    one_step = {t: [] for t in TIMESTEPS}
+    noisy = {t: [] for t in TIMESTEPS}
+    ddim, prior_cd = [], []
+    for category, prior in sorted(priors.items()):
+        prior = np.asarray(prior, np.float64)
+        for _ in range(shapes):
+            target = stretched_prior(prior, *stretch, rng)
+            x0 = torch.as_tensor(target[rng.choice(len(target), m, replace=len(target) < m)], dtype=torch.float32)[None]
+            cond = torch.as_tensor(prior[rng.choice(len(prior), r, replace=len(prior) < r)], dtype=torch.float32)[None]
+            for t in TIMESTEPS:
+                tt = torch.tensor([t])
+                alpha_bar = schedule.alpha_bars[t]
+                x_t = schedule.q_sample(x0, tt, torch.randn(x0.shape, generator=generator))
+                x0_hat = (x_t - (1 - alpha_bar).sqrt() * model.denoiser(x_t, cond, tt)) / alpha_bar.sqrt()
+                one_step[t].append(chamfer_distance(x0_hat[0].numpy(), target) * 1e3)
+                noisy[t].append(chamfer_distance((x_t / alpha_bar.sqrt())[0].numpy(), target) * 1e3)
+            x_T = initial_points(schedule, cond, m, "prior", generator)
+            shape = sample_ddim(schedule, lambda x, t: model.denoiser(x, cond, t), x_T, model.config.fast_steps)
+            ddim.append(chamfer_distance(shape[0].numpy(), target) * 1e3)
+            prior_cd.append(chamfer_distance(prior[rng.choice(len(prior), m, replace=len(prior) < m)], target) * 1e3)
+    mean = lambda v: round(float(np.mean(v)), 3)  # noqa: E731
+    return {
+        "checkpoint": str(checkpoint), "data": str(data), "shapes_per_category": shapes, "stretch": list(stretch),
+        "shape_points": m, "fast_steps": model.config.fast_steps, "chamfer_units": "x 1e-3",
+        "one_step": {str(t): mean(v) for t, v in one_step.items()},
+        "noisy": {str(t): mean(v) for t, v in noisy.items()},
+        "ddim": mean(ddim), "prior": mean(prior_cd),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", type=Path, required=True, help="a Self-SRPE checkpoint (its base network is probed)")
+    p.add_argument("--data", type=Path, required=True, help="a dataset folder: only its category priors are read")
+    p.add_argument("--shapes", type=int, default=4, help="stretched targets per category (default 4)")
+    p.add_argument("--stretch", type=float, nargs=2, default=(0.8, 1.25), metavar=("LOW", "HIGH"),
+                   help="per-axis stretch range of the targets (default 0.8 1.25, the self-renders')")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    if args.shapes < 1:
+        p.error(f"--shapes must be >= 1, got {args.shapes}")
+    if not 0 < args.stretch[0] <= args.stretch[1]:
+        p.error(f"--stretch needs 0 < LOW <= HIGH, got {args.stretch}")
+    torch.set_num_threads(1)
+    print(json.dumps(probe(args.checkpoint, args.data, args.shapes, tuple(args.stretch), args.seed), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
