@@ -92,6 +92,7 @@ def run_round(env_id: str, estimator, name: str, seed: int, record: bool, attemp
     estimate_s = [reset_total - base.timings["reset"][-1]]
     placed = collections.Counter(info["placed_categories"].values())
     attempts, frames, failed_poses, failed_instances = [], [], [], set()
+    failed_on_instance: dict[int, list[np.ndarray]] = {}  # instance id -> grasp -> object poses that failed
     if record:
         frames.append(base.render())
     while True:
@@ -103,7 +104,7 @@ def run_round(env_id: str, estimator, name: str, seed: int, record: bool, attemp
             action = centroid_topdown_action(obs, slot, base.gripper, codec=base.action_codec)
             instance_id, fallback, estimates, grasp_pose = int(obs["instance_ids"][slot]), None, [], None
         else:
-            choice = policy(obs, avoid=failed_poses)
+            choice = policy(obs, avoid=failed_poses, avoid_on_instance=failed_on_instance)
             action, instance_id, fallback = choice.action, choice.instance_id, choice.fallback
             estimates, grasp_pose = list(wrapped.last_estimates), choice.grasp_to_world
             if fallback is not None and not attempt_fallbacks:
@@ -122,6 +123,8 @@ def run_round(env_id: str, estimator, name: str, seed: int, record: bool, attemp
             failed_instances.add(instance_id)
             if grasp_pose is not None:
                 failed_poses.append(grasp_pose)
+            if name != FLOOR and choice.grasp_to_object is not None:
+                failed_on_instance.setdefault(instance_id, []).append(choice.grasp_to_object)
         attempts.append({
             "instance_id": instance_id, "category": categories.get(instance_id, ""), "outcome": new_info["outcome"],
             "fallback": fallback, "knocked_off": new_info["knocked_off"],

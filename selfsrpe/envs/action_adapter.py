@@ -62,6 +62,9 @@ class GraspFeasibility:
     max_approach_up: float = -0.7
     quality_weight: float = 0.5
     estimate_weight: float = 0.25
+    #: 1.0 was tried on 2026-12-17: oracle pile success on tuning seeds 201-230 went 69.6 % ->
+    #: 72.9 %, but on the benchmark's seed 0 the oracle's pile success fell (72.0 % -> 66.7 %):
+    #: noise at this sample size either way, so it stays 0.25 (docs/grasping.md).
     topdown_weight: float = 0.25
     #: The other instances' estimated shapes, posed in the world (``estimate_clouds``), are a
     #: second collision cloud: the camera sees only their near side, and the hand's 20 cm palm

@@ -88,6 +88,13 @@ class GraspSetConfig:
     x_offset_step: float = 0.03
     max_x_offsets: int = 5
     x_offset_categories: tuple[str, ...] = ("camera", "laptop")
+    #: Drop grasps whose TCP lies farther than this (m) from the shape's box centre; None (the
+    #: default) keeps them all. Once lifted, the object hangs from the pads on that lever arm and
+    #: twists out: in the oracle's pile rounds on tuning seeds 201-230, laptop grasps 16.5 cm or
+    #: more from the centre failed in 19 of 32 attempts, nearer ones in 1 of 25. As a limit of
+    #: 0.16 m it raised pile grasp success but removed fewer objects (rounds end when nothing is
+    #: feasible), so it is off by default; docs/grasping.md has the figures.
+    max_centre_distance: float | None = None
 
 
 @dataclasses.dataclass
@@ -290,6 +297,11 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
 
     R = rotations[f_idx]
     positions = centre + np.einsum("cjk,ck->cj", R, tcp)
+    if config.max_centre_distance is not None:
+        near = np.linalg.norm(positions - centre, axis=1) <= config.max_centre_distance
+        if not near.any():
+            return GraspSet.empty()
+        R, positions, tcp, widths, support, contact = (a[near] for a in (R, positions, tcp, widths, support, contact))
     centrality = np.exp(-0.5 * (np.linalg.norm(positions - centre, axis=1) / (0.25 * diagonal)) ** 2)
     quality = (support / support.max() + centrality + category_emphasis(category, R, contact, points)) / 3
     order = np.argsort(-quality, kind="stable")

@@ -9,7 +9,11 @@ estimated shapes posed in the world). Fallbacks, flagged in
 ``GraspChoice.fallback``:
 
 ``avoid`` (world poses, e.g. this episode's failed grasps) skips near-duplicates of them, so a
-stateless policy need not repeat a failed attempt on an unchanged scene.
+stateless policy need not repeat a failed attempt on an unchanged scene. ``avoid_on_instance``
+(instance id -> grasp -> object poses, ``GraspChoice.grasp_to_object``) does the same in the
+object's own frame: a grasp that slipped off an object is not tried again on it after the
+object moved. In the oracle's pile rounds (tuning seeds 201-230, not the benchmark's) a third of
+the failed attempts repeated the previous failure on the same object this way.
 
 - ``"ignore_cloud"``: no ranked grasp passed the cloud check: the best grasp that passes the
   checks without the cloud (from below, action space, table);
@@ -21,7 +25,7 @@ stateless policy need not repeat a failed attempt on an unchanged scene.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from gymnasium import spaces
@@ -49,6 +53,8 @@ class GraspChoice:
         fallback: None, "ignore_cloud", "centroid_topdown" or "no_instance" (module docstring).
         grasp_to_world: (4, 4) the chosen grasp pose in the world (before the action's clipping).
         width: its opening, metres.
+        grasp_to_object: (4, 4) the chosen grasp in the estimate's object frame (None when it is
+            not from a grasp set).
     """
 
     action: np.ndarray
@@ -60,6 +66,7 @@ class GraspChoice:
     fallback: str | None = None
     grasp_to_world: np.ndarray | None = None
     width: float = 0.0
+    grasp_to_object: np.ndarray | None = None
 
 
 def topdown_rotation(closing_axis_xy: np.ndarray) -> np.ndarray:
@@ -135,11 +142,14 @@ class BestGraspPolicy:
         return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE),
                    codec=getattr(env.unwrapped, "action_codec", None), **kwargs)
 
-    def __call__(self, obs: dict, avoid: Sequence[np.ndarray] = ()) -> GraspChoice:
+    def __call__(self, obs: dict, avoid: Sequence[np.ndarray] = (),
+                 avoid_on_instance: Mapping[int, Sequence[np.ndarray]] | None = None) -> GraspChoice:
         """The choice for a wrapped observation ``obs``. ``avoid``: world grasp poses (4, 4) not to
         try again (say, the ones that failed in this episode; the policy keeps no state): a
         candidate within ``avoid_distance`` of one's TCP and ``avoid_angle`` of its rotation is
-        skipped, in the ``ignore_cloud`` fallback too (not in the centroid and no-instance ones)."""
+        skipped, in the ``ignore_cloud`` fallback too (not in the centroid and no-instance ones).
+        ``avoid_on_instance``: instance id -> grasp -> object poses (4, 4) not to try again on that
+        instance, compared in the object frame of its current estimate with the same tolerances."""
         adapter = self.adapter
         slots = valid_slots(obs)
         if len(slots) == 0:
@@ -147,18 +157,21 @@ class BestGraspPolicy:
             width = adapter.gripper.max_opening
             return GraspChoice(adapter.encode(pose, width), -1, 0, -1, 0.0, False, "no_instance", pose, width)
         candidates = []  # (score, slot, grasp index, pose, width)
+        ids = np.asarray(obs["instance_ids"])
+        object_poses = {}
         for slot in slots:
             grasps = adapter.grasp_set(obs, int(slot))
             if len(grasps) == 0:
                 continue
+            object_poses[int(slot)] = grasps.poses
             poses = adapter.world_poses(obs, int(slot), grasps)
             scores = adapter.scores(poses, grasps, float(obs["estimate"]["score"][slot]))
+            failed_here = (avoid_on_instance or {}).get(int(ids[slot]), ())
             for g in range(len(grasps)):
-                if self._avoided(poses[g], avoid):
+                if self._avoided(poses[g], avoid) or self._avoided(grasps.poses[g], failed_here):
                     continue
                 if adapter.cheap_reject(poses[g], float(grasps.widths[g])) is None:
                     candidates.append((float(scores[g]), int(slot), g, poses[g], float(grasps.widths[g])))
-        ids = np.asarray(obs["instance_ids"])
         if not candidates:
             slot = int(slots[np.argmax(np.asarray(obs["visible_pixels"])[slots])])
             pose, width = centroid_topdown_pose(obs, slot, adapter.gripper)
@@ -177,7 +190,8 @@ class BestGraspPolicy:
                     others[slot] = np.concatenate(rest) if rest else np.zeros((0, 3))
                 if len(others[slot]) and adapter.collision_count(pose, width, others[slot]) > shape_tolerance:
                     continue
-            return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), g, score, True, None, pose, width)
+            return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), g, score, True, None, pose, width,
+                               object_poses[slot][g])
         score, slot, g, pose, width = candidates[0]
         return GraspChoice(adapter.encode(pose, width), slot, int(ids[slot]), g, score, False, "ignore_cloud", pose,
-                           width)
+                           width, object_poses[slot][g])

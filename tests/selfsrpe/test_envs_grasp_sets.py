@@ -123,3 +123,17 @@ def test_extra_directions_add_grasps_along_them():
 
     assert along(make_grasp_set(shape, scale, "can")) == 0
     assert along(make_grasp_set(shape, scale, "can", extra_directions=direction[None])) > 0
+
+
+def test_grasps_far_from_the_centre_are_dropped_on_request():
+    """A 30 cm bar, 2 cm thick: pinches along it reach 15 cm from its centre; with
+    ``max_centre_distance`` 5 cm exactly those within 5 cm stay; None (the default) keeps all."""
+    points = box((0.30, 0.02, 0.02), 4000, np.random.default_rng(3))
+    shape, scale = normalised(points)
+    every = make_grasp_set(shape, scale, "laptop")
+    near = make_grasp_set(shape, scale, "laptop", config=GraspSetConfig(max_centre_distance=0.05))
+    centre = (shape.max(0) + shape.min(0)) / 2 * scale
+    distance = lambda g: np.linalg.norm(g.poses[:, :3, 3] - centre, axis=1)  # noqa: E731
+    assert distance(every).max() > 0.1
+    assert 0 < len(near) == int((distance(every) <= 0.05).sum())
+    assert distance(near).max() <= 0.05 + 1e-9

@@ -74,6 +74,30 @@ def test_avoided_grasps_are_not_chosen_again():
     assert moved > policy.avoid_distance or turned > policy.avoid_angle
 
 
+def test_grasps_avoided_on_an_instance_are_skipped_in_its_object_frame():
+    """A grasp that failed on an instance (``grasp_to_object``) is not chosen again on it: the
+    comparison is in the estimate's object frame, so it holds wherever the object has moved;
+    other instances' avoid lists do not affect it."""
+    env = EstimatorWrapper(FakeGraspEnv(ground_truth=True), "oracle", shape_points=256)
+    obs, _ = env.reset(seed=0)
+    policy = BestGraspPolicy.from_env(env)
+    first = policy(obs)
+    grasps = policy.adapter.grasp_set(obs, first.slot)
+    np.testing.assert_allclose(first.grasp_to_object, grasps.poses[first.grasp_index])
+    np.testing.assert_allclose(first.grasp_to_world,
+                               policy.adapter.world_poses(obs, first.slot, grasps)[first.grasp_index])
+    other = policy(obs, avoid_on_instance={first.instance_id: [first.grasp_to_object]})
+    assert other.feasible
+    assert (other.slot, other.grasp_index) != (first.slot, first.grasp_index)
+    if other.slot == first.slot:
+        turned = rotation_angle(other.grasp_to_object[:3, :3].T @ first.grasp_to_object[:3, :3])
+        shifted = np.linalg.norm(other.grasp_to_object[:3, 3] - first.grasp_to_object[:3, 3])
+        assert shifted > policy.avoid_distance or turned > policy.avoid_angle
+    # The same object-frame pose listed under an id that is not in the scene changes nothing.
+    unrelated = policy(obs, avoid_on_instance={first.instance_id + 100: [first.grasp_to_object]})
+    assert (unrelated.slot, unrelated.grasp_index) == (first.slot, first.grasp_index)
+
+
 def test_best_grasp_keeps_clear_of_the_other_estimated_shapes():
     """Another instance's estimated shape (not in the depth image: its hidden side) put where the
     chosen grasp's finger goes: the policy picks another grasp, unless that check is off."""
