@@ -35,17 +35,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from selfsrpe.diffusion.sampler import initial_points, sample_ddim  # noqa: E402
 from selfsrpe.evaluation.errors import chamfer_distance  # noqa: E402
 from selfsrpe.model.checkpoint import load_checkpoint  # noqa: E402
+from selfsrpe.training.config import RenderConfig  # noqa: E402
+from selfsrpe.training.self_render import PriorRenderer  # noqa: E402
 from simgen.dataset.formats import open_observations  # noqa: E402
 
 TIMESTEPS = (1, 2, 3, 5, 8, 12, 20, 40, 70)
-
-
-def stretched_prior(prior: np.ndarray, low: float, high: float, rng: np.random.Generator) -> np.ndarray:
-    """(N, 3) ``prior`` stretched per axis by factors in [low, high], re-centred on its box and
-    scaled to a unit box diagonal."""
-    shape = prior * rng.uniform(low, high, 3)
-    lo, hi = shape.min(0), shape.max(0)
-    return (shape - (lo + hi) / 2) / np.linalg.norm(hi - lo)
 
 
 @torch.no_grad()
@@ -53,6 +47,7 @@ def probe(checkpoint: Path, data: Path, shapes: int, stretch: tuple[float, float
     model, _ = load_checkpoint(checkpoint)
     model.eval()
     priors = open_observations(data, "native").priors()
+    renderer = PriorRenderer(priors, RenderConfig(stretch=stretch))  # its stretched priors are the targets
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     m, r = model.config.shape_points, model.config.prior_points
@@ -60,10 +55,9 @@ def probe(checkpoint: Path, data: Path, shapes: int, stretch: tuple[float, float
     one_step = {t: [] for t in TIMESTEPS}
     noisy = {t: [] for t in TIMESTEPS}
     ddim, prior_cd = [], []
-    for category, prior in sorted(priors.items()):
-        prior = np.asarray(prior, np.float64)
+    for category, prior in sorted(renderer.priors.items()):
         for _ in range(shapes):
-            target = stretched_prior(prior, *stretch, rng)
+            target, _ = renderer.stretched(category, rng)
             x0 = torch.as_tensor(target[rng.choice(len(target), m, replace=len(target) < m)], dtype=torch.float32)[None]
             cond = torch.as_tensor(prior[rng.choice(len(prior), r, replace=len(prior) < r)], dtype=torch.float32)[None]
             for t in TIMESTEPS:

@@ -166,12 +166,15 @@ class Denoiser(nn.Module):
         offsets = gather_points(prior_xyz, idx) - x_t[:, :, None]
         return torch.cat([x_t, offsets.flatten(2)], -1)
 
-    def embed(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor) -> tuple[Level, torch.Tensor]:
-        """The level-0 features and the (B, C) time embedding."""
+    def embed(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor
+              ) -> tuple[Level, torch.Tensor, torch.Tensor]:
+        """The level-0 features, the (B, C) time embedding and the point inputs (``point_inputs``,
+        which the head reads again)."""
         time = self.time_embedding(t)
-        level = Level(xyz=x_t, features=self.point_embedding(self.point_inputs(x_t, prior_xyz)) + time[:, None],
+        inputs = self.point_inputs(x_t, prior_xyz)
+        level = Level(xyz=x_t, features=self.point_embedding(inputs) + time[:, None],
                       prior_features=self.prior_embedding(prior_xyz) + time[:, None])
-        return level, time
+        return level, time, inputs
 
     def keep_indices(self, x_t: torch.Tensor) -> list[torch.Tensor]:
         """The points each down stage keeps (depends on x_t only, so a control copy can reuse it)."""
@@ -190,21 +193,22 @@ class Denoiser(nn.Module):
             levels.append(stage(levels[-1], prior_xyz, time, idx))
         return levels
 
-    def decode(self, levels: list[Level], prior_xyz: torch.Tensor, time: torch.Tensor, x_t: torch.Tensor,
+    def decode(self, levels: list[Level], prior_xyz: torch.Tensor, time: torch.Tensor, inputs: torch.Tensor,
                residuals: list[torch.Tensor] | None = None) -> torch.Tensor:
-        """ORT-Deconv from level 4 back to level 0; ``residuals`` (4, for levels 1..4) join the skips."""
+        """ORT-Deconv from level 4 back to level 0, then the head on (features, ``inputs``: the point
+        inputs from ``embed``); ``residuals`` (4, for levels 1..4) join the skips."""
         if residuals is not None:
             levels = [levels[0]] + [dataclasses.replace(lv, features=lv.features + r)
                                     for lv, r in zip(levels[1:], residuals)]
         current = levels[-1]
         for stage, skip in zip(self.up, reversed(levels[:-1])):
             current = stage(current, skip, prior_xyz, time)
-        return self.head(torch.cat([current.features, self.point_inputs(x_t, prior_xyz)], -1))
+        return self.head(torch.cat([current.features, inputs], -1))
 
     def forward(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        level, time = self.embed(x_t, prior_xyz, t)
+        level, time, inputs = self.embed(x_t, prior_xyz, t)
         levels = self.encode(level, prior_xyz, time, self.keep_indices(x_t))
-        return self.decode(levels, prior_xyz, time, x_t)
+        return self.decode(levels, prior_xyz, time, inputs)
 
 
 def _one_by_one(in_channels: int, out_channels: int, zero: bool) -> nn.Linear:
@@ -248,7 +252,7 @@ class RefinedDenoiser(nn.Module):
                 ) -> torch.Tensor:
         """(B, N, 3), (B, Nr, 3), (B,), (B, latent_channels) -> (B, N, 3)."""
         base = self.base
-        level, time = base.embed(x_t, prior_xyz, t)
+        level, time, inputs = base.embed(x_t, prior_xyz, t)
         kept = base.keep_indices(x_t)
         levels = base.encode(level, prior_xyz, time, kept)
         if self.trainable_copy:
@@ -257,4 +261,4 @@ class RefinedDenoiser(nn.Module):
             residuals = [conv(lv.features) for conv, lv in zip(self.residual_out, control)]
         else:
             residuals = [conv(latent)[:, None] for conv in self.residual_out]
-        return base.decode(levels, prior_xyz, time, x_t, residuals)
+        return base.decode(levels, prior_xyz, time, inputs, residuals)
