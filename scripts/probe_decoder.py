@@ -11,12 +11,14 @@ reconstruction's ``shape_points`` points against the whole stretched prior):
 - ``one_step``: per timestep t, the network's x0 estimate from x_t = q(x_t | target), that is
   (x_t - sqrt(1 - alpha_bar_t) eps_hat) / sqrt(alpha_bar_t);
 - ``noisy``: the same without the network, x_t / sqrt(alpha_bar_t) (what denoising must beat);
-- ``ddim``: the few-step sampler's reconstruction from the prior's forward marginal at T, as at
-  inference (``SelfSRPE.reconstruct``, ``fast``);
+- ``ddim``: the few-step sampler's reconstruction, started as at inference (``SelfSRPE.sample_shapes``,
+  ``fast``);
 - ``prior``: the unstretched prior, subsampled to the same number of points: what a decoder that
   ignored the target entirely would score.
 
-The base network (``model.denoiser``) is probed in both phases: the refined one needs an
+Both run in the checkpoint's shape space (``selfsrpe.diffusion.shape_space``: in the deformation
+space, x_t and the x0 estimate are the anchors plus the scaled deformation). The base network
+(``model.denoiser``) is probed in both phases: the refined one needs an
 observation's latent, which a stretched prior does not have. Prints JSON.
 """
 
@@ -32,7 +34,6 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from selfsrpe.diffusion.sampler import initial_points, sample_ddim  # noqa: E402
 from selfsrpe.evaluation.errors import chamfer_distance  # noqa: E402
 from selfsrpe.model.checkpoint import load_checkpoint  # noqa: E402
 from selfsrpe.training.config import RenderConfig  # noqa: E402
@@ -51,7 +52,7 @@ def probe(checkpoint: Path, data: Path, shapes: int, stretch: tuple[float, float
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     m, r = model.config.shape_points, model.config.prior_points
-    schedule = model.schedule
+    schedule, space = model.schedule, model.shape_space
     one_step = {t: [] for t in TIMESTEPS}
     noisy = {t: [] for t in TIMESTEPS}
     ddim, prior_cd = [], []
@@ -60,15 +61,17 @@ def probe(checkpoint: Path, data: Path, shapes: int, stretch: tuple[float, float
             target, _ = renderer.stretched(category, rng)
             x0 = torch.as_tensor(target[rng.choice(len(target), m, replace=len(target) < m)], dtype=torch.float32)[None]
             cond = torch.as_tensor(prior[rng.choice(len(prior), r, replace=len(prior) < r)], dtype=torch.float32)[None]
+            anchors = space.target_anchors(x0, cond)
+            z0 = space.to_z(x0, anchors)
             for t in TIMESTEPS:
                 tt = torch.tensor([t])
                 alpha_bar = schedule.alpha_bars[t]
-                x_t = schedule.q_sample(x0, tt, torch.randn(x0.shape, generator=generator))
-                x0_hat = (x_t - (1 - alpha_bar).sqrt() * model.denoiser(x_t, cond, tt)) / alpha_bar.sqrt()
+                z_t = schedule.q_sample(z0, tt, torch.randn(x0.shape, generator=generator))
+                eps = model.denoiser(space.to_x(z_t, anchors), cond, tt, anchors)
+                x0_hat = space.to_x((z_t - (1 - alpha_bar).sqrt() * eps) / alpha_bar.sqrt(), anchors)
                 one_step[t].append(chamfer_distance(x0_hat[0].numpy(), target) * 1e3)
-                noisy[t].append(chamfer_distance((x_t / alpha_bar.sqrt())[0].numpy(), target) * 1e3)
-            x_T = initial_points(schedule, cond, m, "prior", generator)
-            shape = sample_ddim(schedule, lambda x, t: model.denoiser(x, cond, t), x_T, model.config.fast_steps)
+                noisy[t].append(chamfer_distance(space.to_x(z_t / alpha_bar.sqrt(), anchors)[0].numpy(), target) * 1e3)
+            shape = model.sample_shapes(lambda x, t, a: model.denoiser(x, cond, t, a), cond, "fast", generator=generator)
             ddim.append(chamfer_distance(shape[0].numpy(), target) * 1e3)
             prior_cd.append(chamfer_distance(prior[rng.choice(len(prior), m, replace=len(prior) < m)], target) * 1e3)
     mean = lambda v: round(float(np.mean(v)), 3)  # noqa: E731

@@ -196,8 +196,9 @@ class NetworkEstimator(PerViewEstimator):
         count = fitted.shape[1] + batch.mask.sum(1)
         rms = (gap / count).sqrt()
         out = []
+        dense = self._dense_shapes(result.shape, batch.priors, priors, categories)
         for i in range(k):
-            shape = result.shape[i].numpy()
+            shape = dense[i]
             box_shape = shape if result.posed_shape is None else result.posed_shape[i].numpy()
             extent = box_shape.max(0) - box_shape.min(0)
             size = extent / max(float(np.linalg.norm(extent)), 1e-9)
@@ -208,6 +209,19 @@ class NetworkEstimator(PerViewEstimator):
                                         score=float(np.exp(-float(rms[i]) / (0.05 * max(s_i, 1e-6)))),
                                         posed_shape=None if result.posed_shape is None else box_shape))
         return fit_boxes_to_view(out, view, self.model.config.table_contact, self.model.config.silhouette_width)
+
+    def _dense_shapes(self, shapes: torch.Tensor, batch_priors: torch.Tensor, priors: dict[str, np.ndarray],
+                      categories: list[str]) -> list[np.ndarray]:
+        """The reconstructions to report: as sampled in the positions space; in the deformation space,
+        the dataset's whole prior moved by the sampled deformation (``ShapeSpace.carry``), so the shape
+        is as dense as the prior it is compared with."""
+        space = self.model.shape_space
+        if not space.anchored:
+            return list(shapes.numpy())
+        anchors = space.sample_anchors(batch_priors, shapes.shape[1])
+        return [space.carry(shapes[i:i + 1], anchors[i:i + 1],
+                            torch.as_tensor(priors[c], dtype=shapes.dtype)[None])[0].numpy()
+                for i, c in enumerate(categories)]
 
     def _polish(self, view: ViewObservation, shapes: list[np.ndarray], cached: bool, categories: list[str],
                 rotation: torch.Tensor, translation: torch.Tensor, scale: torch.Tensor

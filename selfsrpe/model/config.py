@@ -18,6 +18,7 @@ from pathlib import Path
 from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.config import ConfigError, load_dataclass, load_yaml_mapping
 from selfsrpe.diffusion.schedule import ScheduleConfig
+from selfsrpe.diffusion.shape_space import SHAPE_SPACES
 from selfsrpe.model.pose_refinement import RefinementConfig
 from selfsrpe.model.pose_score import ScoreConfig
 
@@ -126,6 +127,10 @@ class DenoiserConfig:
     each point of x_t to its k nearest prior points (NOCS frame, nearest first) join the input of
     the point embedding and of the head: the radial layers see distances only, so without them the
     head has to infer from x_t's absolute position in which direction the surface lies.
+    shape_space: what is diffused (``selfsrpe.diffusion.shape_space``): ``positions`` (the default,
+    the paper's written equations) or ``deformation`` (ours: each point's offset from its anchor on
+    the prior, divided by ``deformation_scale`` in NOCS units; the scaled offset joins the inputs
+    of the point embedding and of the head).
     """
 
     channels: int = 32
@@ -136,8 +141,15 @@ class DenoiserConfig:
     time_frequency_base: float = 100.0
     downsampling: str = "fps"
     prior_offsets: int = 0
+    shape_space: str = "positions"
+    deformation_scale: float = 0.025
 
     def __post_init__(self) -> None:
+        if self.shape_space not in SHAPE_SPACES:
+            raise ConfigError(f"denoiser.shape_space: unknown space {self.shape_space!r}; accepted: "
+                              f"{', '.join(SHAPE_SPACES)}")
+        if not self.deformation_scale > 0:
+            raise ConfigError(f"denoiser.deformation_scale: must be > 0 (NOCS units), got {self.deformation_scale}")
         if self.prior_offsets < 0:
             raise ConfigError(f"denoiser.prior_offsets: must be >= 0 (0 = off), got {self.prior_offsets}")
         if self.downsampling not in ("fps", "uniform"):

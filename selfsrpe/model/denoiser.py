@@ -12,7 +12,8 @@ the seed cloud at every level and is never diffused. Structure (Fig. 2, bottom):
   distance, 3 nearest), concatenated with that level's skip connection, fused, then the same
   SE(3) block; and a shared MLP head on (features, x_t) -> eps. With ``prior_offsets`` k > 0
   (ours), the offsets from each x_t point to its k nearest prior points join x_t at the point
-  embedding and at the head.
+  embedding and at the head. With ``shape_space: deformation`` (ours, ``selfsrpe.diffusion.shape_space``)
+  the scaled offsets (x_t - anchors) / deformation_scale join them too.
 
 ``RefinedDenoiser`` is the refinement phase (ControlNet, Zhang et al. 2023): the pretrained
 network is locked, a trainable copy of its four down stages takes its input features plus a 1x1
@@ -149,7 +150,9 @@ class Denoiser(nn.Module):
         # Ablations of the ε-network's blocks follow the encoder's; seeds are the prior itself here.
         ablation = dataclasses.replace(ablation, seed_points=True)
         self.prior_offsets = config.prior_offsets
-        offsets = 3 * config.prior_offsets
+        self.anchored = config.shape_space == "deformation"
+        self.deformation_scale = config.deformation_scale
+        offsets = 3 * config.prior_offsets + 3 * self.anchored
         self.point_embedding = shared_mlp([3 + offsets, c, c])
         self.prior_embedding = shared_mlp([3, c, c])
         self.time_embedding = TimeEmbedding(config.time_channels, c, config.time_frequency_base)
@@ -157,21 +160,30 @@ class Denoiser(nn.Module):
         self.up = nn.ModuleList(DeconvStage(config, r, ablation) for r in reversed(config.radii))
         self.head = shared_mlp([c + 3 + offsets, c, c, 3], final_activation=False)
 
-    def point_inputs(self, x_t: torch.Tensor, prior_xyz: torch.Tensor) -> torch.Tensor:
-        """(B, N, 3 + 3k): x_t, then (``prior_offsets`` k > 0) the offsets to its k nearest prior
-        points, nearest first."""
-        if not self.prior_offsets:
-            return x_t
-        idx, _ = knn(x_t, prior_xyz, min(self.prior_offsets, prior_xyz.shape[1]))
-        offsets = gather_points(prior_xyz, idx) - x_t[:, :, None]
-        return torch.cat([x_t, offsets.flatten(2)], -1)
+    def point_inputs(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, anchors: torch.Tensor | None = None
+                     ) -> torch.Tensor:
+        """(B, N, 3 + 3k [+ 3]): x_t, then (``prior_offsets`` k > 0) the offsets to its k nearest
+        prior points, nearest first, then (deformation space) (x_t - anchors) / deformation_scale.
 
-    def embed(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor
+        ``anchors`` (B, N, 3) is required in the deformation space and refused in the positions space.
+        """
+        if self.anchored != (anchors is not None):
+            raise ValueError("the denoiser diffuses deformations: pass each point's anchor on the prior"
+                             if self.anchored else "anchors were given to a denoiser that diffuses positions")
+        parts = [x_t]
+        if self.prior_offsets:
+            idx, _ = knn(x_t, prior_xyz, min(self.prior_offsets, prior_xyz.shape[1]))
+            parts.append((gather_points(prior_xyz, idx) - x_t[:, :, None]).flatten(2))
+        if anchors is not None:
+            parts.append((x_t - anchors) / self.deformation_scale)
+        return parts[0] if len(parts) == 1 else torch.cat(parts, -1)
+
+    def embed(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor, anchors: torch.Tensor | None = None
               ) -> tuple[Level, torch.Tensor, torch.Tensor]:
         """The level-0 features, the (B, C) time embedding and the point inputs (``point_inputs``,
         which the head reads again)."""
         time = self.time_embedding(t)
-        inputs = self.point_inputs(x_t, prior_xyz)
+        inputs = self.point_inputs(x_t, prior_xyz, anchors)
         level = Level(xyz=x_t, features=self.point_embedding(inputs) + time[:, None],
                       prior_features=self.prior_embedding(prior_xyz) + time[:, None])
         return level, time, inputs
@@ -205,8 +217,10 @@ class Denoiser(nn.Module):
             current = stage(current, skip, prior_xyz, time)
         return self.head(torch.cat([current.features, inputs], -1))
 
-    def forward(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        level, time, inputs = self.embed(x_t, prior_xyz, t)
+    def forward(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor,
+                anchors: torch.Tensor | None = None) -> torch.Tensor:
+        """``anchors`` (B, N, 3): each point's anchor, in the deformation space only."""
+        level, time, inputs = self.embed(x_t, prior_xyz, t, anchors)
         levels = self.encode(level, prior_xyz, time, self.keep_indices(x_t))
         return self.decode(levels, prior_xyz, time, inputs)
 
@@ -248,11 +262,11 @@ class RefinedDenoiser(nn.Module):
         reference = base.point_embedding[0].weight
         self.to(device=reference.device, dtype=reference.dtype)  # new layers follow the base's dtype and device
 
-    def forward(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor, latent: torch.Tensor
-                ) -> torch.Tensor:
-        """(B, N, 3), (B, Nr, 3), (B,), (B, latent_channels) -> (B, N, 3)."""
+    def forward(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor, latent: torch.Tensor,
+                anchors: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, N, 3), (B, Nr, 3), (B,), (B, latent_channels) [, anchors (B, N, 3)] -> (B, N, 3)."""
         base = self.base
-        level, time, inputs = base.embed(x_t, prior_xyz, t)
+        level, time, inputs = base.embed(x_t, prior_xyz, t, anchors)
         kept = base.keep_indices(x_t)
         levels = base.encode(level, prior_xyz, time, kept)
         if self.trainable_copy:

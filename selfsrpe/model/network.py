@@ -20,6 +20,7 @@ the latent f = MLP([max-pool F_4, mean of the prior features after the last stag
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable
 
 import torch
 from torch import nn
@@ -27,6 +28,7 @@ from torch import nn
 from selfsrpe.data.batching import InstanceBatch
 from selfsrpe.diffusion.sampler import initial_points, sample_ddim, sample_ddpm
 from selfsrpe.diffusion.schedule import VarianceSchedule
+from selfsrpe.diffusion.shape_space import ShapeSpace
 from selfsrpe.model.config import ModelConfig
 from selfsrpe.model.denoiser import Denoiser, RefinedDenoiser
 from selfsrpe.model.embedding import masked_max, shared_mlp
@@ -96,6 +98,7 @@ class SelfSRPE(nn.Module):
         self.denoiser = Denoiser(config.denoiser, config.ablation)
         self.refined: RefinedDenoiser | None = None
         self.schedule = VarianceSchedule(config.diffusion)
+        self.shape_space = ShapeSpace(config.denoiser.shape_space, config.denoiser.deformation_scale)
 
     @classmethod
     def initialised(cls, config: ModelConfig, seed: int) -> "SelfSRPE":
@@ -146,20 +149,31 @@ class SelfSRPE(nn.Module):
         return Hypotheses(rotations=pose.rotations, translations=pose.translations, scales=scales)
 
     def epsilon(self, x_t: torch.Tensor, t: torch.Tensor, priors: torch.Tensor,
-                latent: torch.Tensor | None = None) -> torch.Tensor:
+                latent: torch.Tensor | None = None, anchors: torch.Tensor | None = None) -> torch.Tensor:
         """eps_theta(x_t, [f,] P_r, t): the pretrained network before refinement, the refined one after.
 
         After ``start_refinement()`` the latent is required (the pretrained network stays reachable
         as ``self.denoiser``); before it, passing one is an error, since nothing reads it.
+        ``anchors`` (B, N, 3): the points' anchors, required in the deformation shape space
+        (``self.shape_space``) and refused in the positions space. x_t is in positions either way.
         """
         if self.refined is None:
             if latent is not None:
                 raise ValueError("a latent was given but refinement has not started (call start_refinement())")
-            return self.denoiser(x_t, priors, t)
+            return self.denoiser(x_t, priors, t, anchors)
         if latent is None:
             raise ValueError("refinement started: pass the latent f (model.latent_code(encoded)); "
                              "model.denoiser is the pretrained network (locked unless trainable_copy is off)")
-        return self.refined(x_t, priors, t, latent)
+        return self.refined(x_t, priors, t, latent, anchors)
+
+    def noise_prediction(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, priors: torch.Tensor,
+                         latent: torch.Tensor | None = None) -> torch.Tensor:
+        """The predicted noise of the targets x0 (B, M, 3, NOCS) diffused to timesteps t (B,) with
+        ``noise`` (B, M, 3), in this network's shape space (the ε-loss compares it with ``noise``)."""
+        space = self.shape_space
+        anchors = space.target_anchors(x0, priors)
+        z_t = self.schedule.q_sample(space.to_z(x0, anchors), t, noise)
+        return self.epsilon(space.to_x(z_t, anchors), t, priors, latent, anchors)
 
     @torch.no_grad()
     def reconstruct(self, priors: torch.Tensor, latent: torch.Tensor | None = None, sampler: str = "fast", *,
@@ -172,13 +186,31 @@ class SelfSRPE(nn.Module):
         if sampler not in ("full", "fast"):
             raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
         require_generator(generator, "SelfSRPE.reconstruct")
-        x_T = initial_points(self.schedule, priors, self.config.shape_points, "prior", generator)
-        eps_fn = lambda x, t: self.epsilon(x, t, priors, latent)  # noqa: E731
+        return self.sample_shapes(lambda x, t, a: self.epsilon(x, t, priors, latent, a), priors, sampler,
+                                  generator=generator)
+
+    @torch.no_grad()
+    def sample_shapes(self, network: Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor],
+                      priors: torch.Tensor, sampler: str = "fast", *, generator: torch.Generator) -> torch.Tensor:
+        """``reconstruct`` with any ε-network ``network(x_t, t, anchors)`` (positions x_t (K, M, 3),
+        timesteps (K,), anchors (K, M, 3) or None) in this model's shape space; the decoder probe
+        passes the base network of a refined model through it."""
+        if sampler not in ("full", "fast"):
+            raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
+        require_generator(generator, "SelfSRPE.sample_shapes")
+        space = self.shape_space
+        if space.anchored:  # deformations of the prior's own points, from "no deformation" noised to T
+            anchors = space.sample_anchors(priors, self.config.shape_points)
+            z_T = space.start(self.schedule, anchors, generator)
+        else:
+            anchors = None
+            z_T = initial_points(self.schedule, priors, self.config.shape_points, "prior", generator)
+        eps_fn = lambda z, t: network(space.to_x(z, anchors), t, anchors)  # noqa: E731
         if sampler == "full":
-            return sample_ddpm(self.schedule, eps_fn, x_T, generator)
-        if sampler == "fast":
-            return sample_ddim(self.schedule, eps_fn, x_T, self.config.fast_steps, generator=generator)
-        raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
+            z_0 = sample_ddpm(self.schedule, eps_fn, z_T, generator)
+        else:
+            z_0 = sample_ddim(self.schedule, eps_fn, z_T, self.config.fast_steps, generator=generator)
+        return space.to_x(z_0, anchors)
 
     @torch.no_grad()
     def estimate(self, batch: InstanceBatch, sampler: str = "fast", *, generator: torch.Generator,

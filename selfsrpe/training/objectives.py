@@ -24,9 +24,9 @@ from selfsrpe.model.pose_score import ScoreConfig, visible_score
 def diffusion_loss(model: SelfSRPE, x0: torch.Tensor, priors: torch.Tensor, latent: torch.Tensor | None,
                    timestep: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     """(B,) ε-losses (squared error summed over xyz, mean over points) for (B, M, 3) targets x0
-    (NOCS frame) with (B, Nr, 3) priors, at timesteps (B,) with noise (B, M, 3) drawn per slot."""
-    x_t = model.schedule.q_sample(x0, timestep, noise)
-    return (model.epsilon(x_t, timestep, priors, latent) - noise).pow(2).sum(-1).mean(-1)
+    (NOCS frame) with (B, Nr, 3) priors, at timesteps (B,) with noise (B, M, 3) drawn per slot,
+    in the network's shape space (positions or deformations, ``selfsrpe.diffusion.shape_space``)."""
+    return (model.noise_prediction(x0, timestep, noise, priors, latent) - noise).pow(2).sum(-1).mean(-1)
 
 
 def anchor_angles(group_rotations: torch.Tensor, rotation: torch.Tensor, symmetric: torch.Tensor) -> torch.Tensor:
