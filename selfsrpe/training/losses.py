@@ -30,8 +30,10 @@ def _rows(hyp: Hypotheses, rows: torch.Tensor) -> Hypotheses:
 class TrainingLoss(nn.Module):
     """Wraps the network; forward computes one step's loss (see the module docstring)."""
 
-    def __init__(self, model: SelfSRPE, assign_angle_deg: float, world_size: int = 1, score_points: int = 0):
+    def __init__(self, model: SelfSRPE, assign_angle_deg: float, world_size: int = 1, score_points: int = 0,
+                 shape_fit_bounds: tuple[float, float] = (0.7, 1.45)):
         super().__init__()
+        self.shape_fit_bounds = tuple(shape_fit_bounds)
         self.score_points = score_points
         self.model = model
         self.assign_angle = float(torch.deg2rad(torch.tensor(assign_angle_deg)))
@@ -83,7 +85,8 @@ class TrainingLoss(nn.Module):
                     t = hyp.translations[rows, w].detach()
                     s = hyp.scales[rows, w].detach()
                     canonical = torch.einsum("kji,knj->kni", R, batch.points[rows] - t[:, None]) / s[:, None, None]
-                    fitted = fit_stretch(canonical, batch.mask[rows], _unit(batch.priors[rows], x0.shape[1]))
+                    fitted = fit_stretch(canonical, batch.mask[rows], _unit(batch.priors[rows], x0.shape[1]),
+                                         bounds=self.shape_fit_bounds)
                     x0 = x0.clone()
                     x0[rows] = fitted
             terms["diffusion"] = diffusion_loss(model, x0, batch.priors, latent, sb.timestep, sb.noise).sum() \

@@ -158,7 +158,8 @@ class Trainer:
     def run(self) -> Path:
         """Train to the end (or to ``stop_after`` steps, for tests of resuming); returns the run folder."""
         cfg = self.config
-        loss_module: torch.nn.Module = TrainingLoss(self.model, cfg.assign_angle_deg, self.world, cfg.score_points)
+        loss_module: torch.nn.Module = TrainingLoss(self.model, cfg.assign_angle_deg, self.world, cfg.score_points,
+                                                    cfg.shape_fit_bounds)
         ddp = None
         total = cfg.total_steps if self.stop_after is None else min(cfg.total_steps, self.stop_after)
         bar = tqdm(total=cfg.total_steps, initial=self.step, desc="training", unit="step",

@@ -159,6 +159,33 @@ def test_configuration_rejects_unknown_keys_and_bad_values(tmp_path):
     good.write_text("pretrain: {steps: 7, losses: {observed_score: 0}}\n")
     cfg = load_training_config(good)
     assert cfg.pretrain.steps == 7 and cfg.pretrain.losses == LossWeights(observed_score=0.0)
+    with pytest.raises(ConfigError, match="shape_fit_bounds"):
+        load_dataclass(TrainingConfig, {"shape_fit_bounds": [1.1, 1.3]}, "cfg")
+
+
+def test_a_deformation_space_run_trains_and_reports_shapes_as_dense_as_the_prior(clean_dataset, tmp_path):
+    """``denoiser.shape_space: deformation`` end to end: both phases train (with the observed shape
+    targets fitted within ``shape_fit_bounds``), and the estimator reports each instance's whole
+    prior moved by the sampled deformation."""
+    from selfsrpe.estimators.network import NetworkEstimator
+    from simgen.dataset.observation_reader import ObservationReader
+
+    model = dataclasses.replace(TINY_TRAINING.model, denoiser=dataclasses.replace(
+        TINY_TRAINING.model.denoiser, shape_space="deformation"))
+    config = dataclasses.replace(TINY_TRAINING, model=model, shape_fit_bounds=(0.9, 1.1))
+    run = train([clean_dataset], tmp_path / "run", config, progress=False)
+    losses = [json.loads(line)["diffusion"] for line in (run / "log.jsonl").read_text().splitlines()]
+    assert len(losses) == config.total_steps and all(np.isfinite(losses))
+    reader = ObservationReader(clean_dataset)
+    priors = reader.priors()
+    scene = reader.scene(reader.indices[0])
+    (view,) = NetworkEstimator.from_checkpoint(run / "model.pt").estimate(scene, priors)
+    assert view
+    for e in view:
+        prior = priors[e.category]
+        assert e.shape.shape == prior.shape and np.isfinite(e.shape).all()
+        # the prior moved by the sampled deformation, not the prior itself
+        assert not np.allclose(e.shape, prior)
 
 
 def test_visible_mask_keeps_the_front_of_a_sphere_and_drops_its_back():
