@@ -1,3 +1,6 @@
+# The reference run before the deformation shape space (2026-12-17): the shape diffusion on point
+# positions, as the paper's equations write it; out/ref_sw025, shipped until the deformation run
+# replaced it. Kept to reproduce the earlier figures (README, docs/training.md).
 # The reference run of scripts/train_reference.sh (docs/training.md): 1400 steps of 12 instances.
 # score.shape_weight 0.25 and the inference settings (pose_shape, refinement) are those of the
 # shipped checkpoint, which was trained with this file at threads: 2 (one run alone); polish_iterations

@@ -34,6 +34,9 @@ model:
     time_channels: 32
     time_frequency_base: 100.0
     downsampling: fps
+    prior_offsets: 0
+    shape_space: deformation
+    deformation_scale: 0.025
   diffusion:
     num_steps: 100
     beta_start: 0.0001
@@ -60,7 +63,15 @@ model:
     top_k: 4
     learning_rate: 0.05
     refine_scale: true
+    distinct_poses: true
+    yaw_candidates: 6
   pose_shape: prior
+  polish_iterations: 20
+  ray_alignment: true
+  table_contact: true
+  silhouette_width:
+  - bottle
+  - can
 pretrain:
   steps: 1000
   learning_rate: 0.001
@@ -92,7 +103,10 @@ observed_per_step: 6
 rendered_per_step: 6
 assign_angle_deg: 40.0
 score_points: 96
+shape_fit_bounds:
+- 0.9
+- 1.1
 gradient_clip: 1.0
 checkpoint_every: 100
 log_every: 10
-threads: 2
+threads: 1

@@ -78,8 +78,9 @@ def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(cle
 
 def test_probe_decoder_shows_the_shipped_base_network_denoising(clean_dataset):
     """scripts/probe_decoder.py on the shipped checkpoint: the base network's one-step x0 estimate
-    beats the noisy input at mid timesteps (an untrained eps-network, predicting about zero, gives
-    the noisy input back), and the report carries every column."""
+    beats the noisy input at t = 70 (an untrained eps-network, predicting about zero, gives the noisy
+    input back), and the report carries every column. (In the deformation space the noise is scaled
+    by deformation_scale, so at mid timesteps the noisy input is already within 5 % of the target.)"""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("probe_decoder", SHIPPED.parents[1] / "scripts" / "probe_decoder.py")
@@ -87,6 +88,5 @@ def test_probe_decoder_shows_the_shipped_base_network_denoising(clean_dataset):
     spec.loader.exec_module(probe_decoder)
     report = probe_decoder.probe(SHIPPED, clean_dataset, shapes=1, stretch=(0.8, 1.25), seed=0)
     assert set(report["one_step"]) == set(report["noisy"]) == {str(t) for t in probe_decoder.TIMESTEPS}
-    for t in ("8", "12"):
-        assert report["one_step"][t] < 0.6 * report["noisy"][t], report
+    assert report["one_step"]["70"] < 0.6 * report["noisy"]["70"], report
     assert report["ddim"] > 0 and report["prior"] > 0
