@@ -3,10 +3,10 @@
     python scripts/ship_checkpoint.py --run out/ref1 --name selfsrpe_tabletop [--refinement-steps 30] [--pose-shape prior]
         [--refinement-learning-rate 0.05] [--shape-weight 0.25] [--polish-iterations 20]
         [--distinct-poses | --no-distinct-poses] [--yaw-candidates 6] [--ray-alignment | --no-ray-alignment]
-        [--table-contact | --no-table-contact] [--silhouette-width bottle can]
+        [--table-contact | --no-table-contact] [--silhouette-width bottle can] [--fast-steps 3]
 
 Writes checkpoints/NAME.pt (the run's model.pt with ModelConfig.refinement steps and learning rate,
-score.shape_weight, pose_shape, polish_iterations, ray_alignment, table_contact and silhouette_width set as given: the
+score.shape_weight, pose_shape, polish_iterations, ray_alignment, table_contact, silhouette_width and fast_steps set as given: the
 inference settings the results table used) and checkpoints/NAME/ (config.yaml, log.jsonl, loss_curves.png of the run, and settings.json saying what
 was changed). ``--run`` may also name a shipped ``.pt`` to change its inference settings only: the
 folder's training files are kept and settings.json records the new overrides over the old ones.
@@ -36,6 +36,7 @@ def main(argv=None) -> int:
     parser.add_argument("--refinement-learning-rate", type=float)
     parser.add_argument("--shape-weight", type=float, help="score.shape_weight (selfsrpe/model/pose_score.py)")
     parser.add_argument("--polish-iterations", type=int, help="ModelConfig.polish_iterations (0 = off)")
+    parser.add_argument("--fast-steps", type=int, help="ModelConfig.fast_steps (the DDIM sampler's steps)")
     parser.add_argument("--distinct-poses", action=argparse.BooleanOptionalAction, default=None,
                         help="refinement.distinct_poses (selfsrpe/model/pose_refinement.py)")
     parser.add_argument("--yaw-candidates", type=int, help="refinement.yaw_candidates (0 = off)")
@@ -72,6 +73,8 @@ def main(argv=None) -> int:
         cfg = dataclasses.replace(cfg, table_contact=args.table_contact)
     if args.silhouette_width is not None:
         cfg = dataclasses.replace(cfg, silhouette_width=tuple(args.silhouette_width))  # validated by ModelConfig
+    if args.fast_steps is not None:
+        cfg = dataclasses.replace(cfg, fast_steps=args.fast_steps)  # validated by ModelConfig
     model.config = cfg
     out = REPO / "checkpoints"
     folder = out / args.name
@@ -81,7 +84,7 @@ def main(argv=None) -> int:
                  "polish_iterations": args.polish_iterations, "refinement.distinct_poses": args.distinct_poses,
                  "refinement.yaw_candidates": args.yaw_candidates, "ray_alignment": args.ray_alignment,
                  "table_contact": args.table_contact,
-                 "silhouette_width": args.silhouette_width}
+                 "silhouette_width": args.silhouette_width, "fast_steps": args.fast_steps}
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if retune:  # keep the training files and the run's name; later overrides win
         settings = json.loads((folder / "settings.json").read_text())

@@ -53,7 +53,8 @@ class NetworkEstimatorConfig:
     moved along the camera ray to centre the depth noise on the posed shape). table_contact:
     overrides ``ModelConfig.table_contact`` (upright boxes stretched down to the table).
     silhouette_width: overrides ``ModelConfig.silhouette_width`` (categories whose width is refit to
-    the observed outline; [] turns it off). Null keeps the checkpoint's value. seed: diffusion noise and point subsampling, per view.
+    the observed outline; [] turns it off). fast_steps: overrides ``ModelConfig.fast_steps`` (the DDIM
+    sampler's steps). Null keeps the checkpoint's value. seed: diffusion noise and point subsampling, per view.
     """
 
     sampler: str = "fast"
@@ -68,6 +69,7 @@ class NetworkEstimatorConfig:
     ray_alignment: bool | None = None
     table_contact: bool | None = None
     silhouette_width: tuple[str, ...] | None = None
+    fast_steps: int | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -127,7 +129,8 @@ class NetworkEstimator(PerViewEstimator):
                         refinement_yaw_candidates: int | None = None,
                         ray_alignment: bool | None = None,
                         table_contact: bool | None = None,
-                        silhouette_width: tuple[str, ...] | None = None) -> "NetworkEstimator":
+                        silhouette_width: tuple[str, ...] | None = None,
+                        fast_steps: int | None = None) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
@@ -157,6 +160,8 @@ class NetworkEstimator(PerViewEstimator):
             cfg = dataclasses.replace(cfg, table_contact=bool(table_contact))
         if silhouette_width is not None:
             cfg = dataclasses.replace(cfg, silhouette_width=tuple(silhouette_width))  # validated by ModelConfig
+        if fast_steps is not None:
+            cfg = dataclasses.replace(cfg, fast_steps=int(fast_steps))  # validated by ModelConfig
         model.config = cfg
         name = checkpoint.stem if checkpoint.name != CHECKPOINT_NAME else (checkpoint.parent.name or checkpoint.stem)
         return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint)

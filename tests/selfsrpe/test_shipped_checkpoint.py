@@ -74,6 +74,13 @@ def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(cle
     boxes_off.write_text("table_contact: false\nsilhouette_width: []\n")
     plain = make_estimator(str(SHIPPED), config=boxes_off).model.config
     assert not plain.table_contact and plain.silhouette_width == ()
+    # the DDIM steps: a config sets them, ModelConfig checks them
+    steps = tmp_path / "steps.yaml"
+    steps.write_text("fast_steps: 7\n")
+    assert make_estimator(str(SHIPPED), config=steps).model.config.fast_steps == 7
+    steps.write_text("fast_steps: 101\n")
+    with pytest.raises(ConfigError, match="fast_steps"):
+        make_estimator(str(SHIPPED), config=steps)
 
 
 def test_probe_decoder_shows_the_shipped_base_network_denoising(clean_dataset):
