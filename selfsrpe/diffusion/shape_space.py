@@ -24,7 +24,7 @@ from __future__ import annotations
 import torch
 
 from selfsrpe.diffusion.schedule import VarianceSchedule
-from selfsrpe.model.point_ops import gather_points, knn
+from selfsrpe.model.point_ops import gather_points, interpolate, knn
 
 SHAPE_SPACES = ("positions", "deformation")
 
@@ -75,7 +75,4 @@ class ShapeSpace:
         """The dense prior (B, D, 3) moved by the deformation of the sampled ``shapes`` (B, M, 3) at
         their ``anchors`` (B, M, 3), interpolated (inverse distance, ``neighbours`` nearest anchors):
         a reconstruction as dense as the prior itself, since the sampler only moves M of its points."""
-        idx, sq = knn(dense, anchors, min(neighbours, anchors.shape[1]))
-        w = 1.0 / (sq + 1e-8)
-        w = w / w.sum(-1, keepdim=True)
-        return dense + (gather_points(shapes - anchors, idx) * w[..., None]).sum(2)
+        return dense + interpolate(anchors, shapes - anchors, dense, neighbours)

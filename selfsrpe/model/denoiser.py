@@ -36,7 +36,8 @@ from torch import nn
 
 from selfsrpe.model.config import AblationConfig, DenoiserConfig
 from selfsrpe.model.embedding import shared_mlp
-from selfsrpe.model.point_ops import farthest_point_sample, gather_points, knn
+from selfsrpe.diffusion.shape_space import ShapeSpace
+from selfsrpe.model.point_ops import farthest_point_sample, gather_points, interpolate, knn
 from selfsrpe.model.sampling import uniform_sample
 from selfsrpe.model.transformer import FeedForward, SE3Block
 
@@ -113,14 +114,6 @@ class DownStage(nn.Module):
                      prior_features=prior)
 
 
-def interpolate(coarse_xyz: torch.Tensor, coarse_features: torch.Tensor, fine_xyz: torch.Tensor) -> torch.Tensor:
-    """Inverse-distance interpolation from the 3 nearest coarse points: -> (B, N_fine, C)."""
-    idx, sq = knn(fine_xyz, coarse_xyz, min(3, coarse_xyz.shape[1]))
-    w = 1.0 / (sq + 1e-8)
-    w = w / w.sum(-1, keepdim=True)
-    return (gather_points(coarse_features, idx) * w[..., None]).sum(2)
-
-
 class DeconvStage(nn.Module):
     """ORT-Deconv: upsample to the finer level, concatenate its skip, fuse, SE(3) block (no group)."""
 
@@ -150,8 +143,8 @@ class Denoiser(nn.Module):
         # Ablations of the ε-network's blocks follow the encoder's; seeds are the prior itself here.
         ablation = dataclasses.replace(ablation, seed_points=True)
         self.prior_offsets = config.prior_offsets
-        self.anchored = config.shape_space == "deformation"
-        self.deformation_scale = config.deformation_scale
+        self.space = ShapeSpace(config.shape_space, config.deformation_scale)
+        self.anchored = self.space.anchored
         offsets = 3 * config.prior_offsets + 3 * self.anchored
         self.point_embedding = shared_mlp([3 + offsets, c, c])
         self.prior_embedding = shared_mlp([3, c, c])
@@ -175,7 +168,7 @@ class Denoiser(nn.Module):
             idx, _ = knn(x_t, prior_xyz, min(self.prior_offsets, prior_xyz.shape[1]))
             parts.append((gather_points(prior_xyz, idx) - x_t[:, :, None]).flatten(2))
         if anchors is not None:
-            parts.append((x_t - anchors) / self.deformation_scale)
+            parts.append(self.space.to_z(x_t, anchors))
         return parts[0] if len(parts) == 1 else torch.cat(parts, -1)
 
     def embed(self, x_t: torch.Tensor, prior_xyz: torch.Tensor, t: torch.Tensor, anchors: torch.Tensor | None = None

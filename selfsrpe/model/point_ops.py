@@ -74,3 +74,12 @@ def ball_query(query: torch.Tensor, reference: torch.Tensor, radius: float, k: i
     idx = torch.where(inside, idx, idx[..., :1].expand_as(idx))
     return idx, inside
 
+
+def interpolate(coarse_xyz: torch.Tensor, coarse_values: torch.Tensor, fine_xyz: torch.Tensor, neighbours: int = 3
+                ) -> torch.Tensor:
+    """Inverse-distance interpolation of (B, N_coarse, *C) values at (B, N_fine, 3) points from their
+    ``neighbours`` nearest coarse points: -> (B, N_fine, *C)."""
+    idx, sq = knn(fine_xyz, coarse_xyz, min(neighbours, coarse_xyz.shape[1]))
+    w = 1.0 / (sq + 1e-8)
+    w = w / w.sum(-1, keepdim=True)
+    return (gather_points(coarse_values, idx) * w.view(*w.shape, *([1] * (coarse_values.dim() - 2)))).sum(2)
