@@ -98,7 +98,6 @@ class SelfSRPE(nn.Module):
         self.denoiser = Denoiser(config.denoiser, config.ablation)
         self.refined: RefinedDenoiser | None = None
         self.schedule = VarianceSchedule(config.diffusion)
-        self.shape_space = ShapeSpace(config.denoiser.shape_space, config.denoiser.deformation_scale)
 
     @classmethod
     def initialised(cls, config: ModelConfig, seed: int) -> "SelfSRPE":
@@ -111,6 +110,11 @@ class SelfSRPE(nn.Module):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             return cls(config)
+
+    @property
+    def shape_space(self) -> ShapeSpace:
+        """What the shape diffusion diffuses (the ε-network's own ``space``, from ``config.denoiser``)."""
+        return self.denoiser.space
 
     @property
     def phase(self) -> str:
@@ -183,9 +187,6 @@ class SelfSRPE(nn.Module):
         ``sampler``: "full" (the T-step DDPM of Alg. 2) or "fast" (DDIM, ``config.fast_steps``).
         ``generator`` (required) draws x_T and, for "full", every step's noise.
         """
-        if sampler not in ("full", "fast"):
-            raise ValueError(f"unknown sampler {sampler!r}; accepted: full, fast")
-        require_generator(generator, "SelfSRPE.reconstruct")
         return self.sample_shapes(lambda x, t, a: self.epsilon(x, t, priors, latent, a), priors, sampler,
                                   generator=generator)
 
