@@ -182,6 +182,29 @@ def test_knocked_off_object_is_removed_and_reported(cache_dir):
     env.close()
 
 
+def test_settle_stops_when_the_poses_stop_changing(cache_dir):
+    env = make_small(cache_dir=cache_dir)
+    env.reset(seed=4)
+    world = env.unwrapped._world
+    window = world.world.config.settle_window
+    assert world.settle() == window  # a settled scene is at rest at the first full window
+    body = next(iter(world.bodies.values()))
+    pose = world.client.getBasePositionAndOrientation(body)
+    # A body whose pose holds still is at rest whatever velocity is reported for it ...
+    world.client.resetBaseVelocity(body, [0.02, 0.0, 0.0], [0.0, 0.0, 0.5])
+    assert world._moved_within([pose], [pose], window)
+    # ... and one that moved or turned more than the thresholds allow over the window is not.
+    shifted = (np.add(pose[0], [0.002, 0.0, 0.0]), pose[1])
+    turned = (pose[0], pybullet.getQuaternionFromEuler([0.0, 0.0, 0.02]))
+    level = (pose[0], [0.0, 0.0, 0.0, 1.0])
+    assert not world._moved_within([pose], [shifted], window)
+    assert not world._moved_within([level], [turned], window)
+    # A pushed body settles, but only after it has slid for a while.
+    world.client.resetBaseVelocity(body, [0.3, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert window < world.settle() <= world.attempt_config.max_settle_steps
+    env.close()
+
+
 def test_thousand_random_actions_run_clean_and_leak_no_client(cache_dir):
     before = connected_clients()
     # quick motions and a small camera: the test is about robustness, not grasp quality
