@@ -239,6 +239,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--cores", type=int, default=1, help="CPUs to pin the process to (timings are per this many)")
     p.add_argument("--no-gif", action="store_true")
+    p.add_argument("--config", nargs=3, action="append", default=[], metavar=("RECIPE", "ESTIMATOR", "YAML"),
+                   help="settings file of ESTIMATOR (icp or a checkpoint, as given to --estimator) on RECIPE, as "
+                        "`selfsrpe evaluate --estimator-config` takes it; repeatable. The held-out pile evaluation "
+                        "runs the networks without their upright term: pile CKPT configs/network_no_upright.yaml")
     p.add_argument("--attempt-fallbacks", action="store_true",
                    help="when the policy finds no feasible grasp, attempt its fallback instead of ending the round")
     args = p.parse_args(argv)
@@ -247,6 +251,16 @@ def main(argv=None) -> int:
     for name in args.estimator:
         if name not in ("oracle", "centroid", "icp", FLOOR) and not Path(name).exists():
             p.error(f"--estimator {name!r}: not oracle, centroid, icp, floor nor an existing checkpoint file")
+    configs = {}
+    for recipe, name, path in args.config:
+        if recipe not in args.recipe:
+            p.error(f"--config {recipe} {name} {path}: recipe {recipe!r} is not among --recipe {args.recipe}")
+        if name not in args.estimator or name in ("oracle", FLOOR):
+            p.error(f"--config {recipe} {name} {path}: {name!r} is not an --estimator that takes settings "
+                    "(icp or a checkpoint)")
+        if not Path(path).is_file():
+            p.error(f"--config {recipe} {name} {path}: no such file")
+        configs[(recipe, name)] = path
     cpus = sorted(os.sched_getaffinity(0))[: args.cores]
     os.sched_setaffinity(0, cpus)
     import torch
@@ -254,7 +268,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.cores)
     args.out.mkdir(parents=True, exist_ok=True)
     results = {"protocol": {"rounds": args.rounds, "seed": args.seed, "recipes": args.recipe,
-                            "estimators": args.estimator, "cores": len(cpus)},
+                            "estimators": args.estimator, "cores": len(cpus),
+                            "estimator_configs": {f"{r}/{n}": str(c) for (r, n), c in configs.items()}},
                "machine": {"platform": platform.platform(), "processor": platform.processor(),
                            "python": sys.version.split()[0], "torch": torch.__version__}, "results": {}}
     from selfsrpe.envs.estimator_wrapper import resolve_estimator
@@ -264,7 +279,7 @@ def main(argv=None) -> int:
         for recipe in args.recipe:
             results["results"][recipe] = {}
             for name in args.estimator:
-                estimator = None if name == FLOOR else resolve_estimator(name)
+                estimator = None if name == FLOOR else resolve_estimator(name, config=configs.get((recipe, name)))
                 label = estimator_label(name)
                 rounds = []
                 for r in range(args.rounds):

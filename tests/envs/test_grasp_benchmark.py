@@ -32,3 +32,16 @@ def test_benchmark_writes_consistent_results(tmp_path):
     for a in results["results"]["tabletop"]["oracle"]["episodes"][0]["attempts"]:
         assert a["rotation_error_deg"] < 1e-3 and a["translation_error_cm"] < 1e-4
     assert "| tabletop | oracle |" in (out / "results.md").read_text()
+
+
+def test_estimator_configs_are_checked_before_any_round(tmp_path):
+    base = [sys.executable, str(REPO / "scripts" / "grasp_benchmark.py"), "--estimator", "oracle", "icp",
+            "--recipe", "tabletop", "--rounds", "1", "--out", str(tmp_path / "bench")]
+    config = REPO / "configs" / "icp_ray_alignment.yaml"
+    for bad, message in ((["pile", "icp", str(config)], "recipe 'pile' is not among --recipe"),
+                         (["tabletop", "oracle", str(config)], "'oracle' is not an --estimator that takes settings"),
+                         (["tabletop", "centroid", str(config)], "'centroid' is not an --estimator"),
+                         (["tabletop", "icp", str(tmp_path / "missing.yaml")], "no such file")):
+        run = subprocess.run(base + ["--config", *bad], capture_output=True, text=True, timeout=120)
+        assert run.returncode == 2 and message in run.stderr, run.stderr[-1000:]
+    assert not (tmp_path / "bench").exists()
