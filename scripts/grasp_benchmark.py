@@ -18,7 +18,9 @@ attempts / attempts, ``declutter_rate`` = objects grasped / objects placed, the 
 category, outcome and fallback counts, timings, and every attempt with the pose error of the
 grasped instance's estimate), ``OUT/results.md`` (tables) and ``OUT/episode_<recipe>_<estimator>.gif``
 (round 0 of each, the attempt's frames). Timings are measured on ``--cores`` cores (default 1: the
-process is pinned to one CPU and torch to one thread). The env is made with ``ground_truth=True``:
+process is pinned to one CPU and torch to one thread); ``env_attempt_*`` is the whole env step (the
+attempt, the settling after it and the new observation), and ``env_attempt_motion_*``,
+``env_settle_*`` and ``env_observe_*`` are its parts. The env is made with ``ground_truth=True``:
 this is evaluation code; only the oracle's estimates and the pose errors read it.
 """
 
@@ -117,6 +119,7 @@ def run_round(env_id: str, estimator, name: str, seed: int, record: bool, attemp
         obs, reward, terminated, truncated, new_info = wrapped.step(action)
         step_total = time.perf_counter() - t0
         env_step = base.timings["step"][-1]
+        step_parts = {f"env_{k}_s": base.timings[k][-1] for k in ("attempt_motion", "settle", "observe")}
         estimate_s.append(step_total - env_step)
         success = new_info["outcome"] == "success"
         if not success:
@@ -131,6 +134,7 @@ def run_round(env_id: str, estimator, name: str, seed: int, record: bool, attemp
             "collided_with": ("target" if new_info["collided_with"] == instance_id else
                               "table" if new_info["collided_with"] == 0 else
                               None if new_info["collided_with"] is None else "other object"), "policy_s": policy_s, "env_step_s": env_step,
+            **step_parts, "settle_steps": new_info["settle_steps"],
             **errors,
         })
         if record:
@@ -180,12 +184,24 @@ def summarise(rounds: list[dict]) -> dict:
         "timing_s": {
             "env_attempt_median": float(np.median(step_times)) if step_times else None,
             "env_attempt_p95": float(np.percentile(step_times, 95)) if step_times else None,
+            **step_part_timings(timed),
             "env_reset_median": float(np.median(reset_times)), "env_reset_p95": float(np.percentile(reset_times, 95)),
             "estimate_per_observation_median": float(np.median(estimate_times)),
             "policy_per_attempt_median": float(np.median(policy_times)) if policy_times else None,
         },
         "episodes": [{k: v for k, v in r.items() if k != "frames"} for r in rounds],
     }
+
+
+def step_part_timings(rounds: list[dict]) -> dict:
+    """Median and p95 seconds of each part of an env step over the attempts of ``rounds``: the
+    attempt's motions (pre-grasp to lift and check), the settling after it, the new observation."""
+    out = {}
+    for part in ("attempt_motion", "settle", "observe"):
+        times = [a[f"env_{part}_s"] for r in rounds for a in r["attempts"]]
+        out[f"env_{part}_median"] = float(np.median(times)) if times else None
+        out[f"env_{part}_p95"] = float(np.percentile(times, 95)) if times else None
+    return out
 
 
 def write_gif(frames: list[np.ndarray], path: Path, size: int = 320) -> None:

@@ -26,7 +26,8 @@ above it (``(a + 1) / 2 * workspace_height``), metres; its orientation as a rota
 
 ``info``: ``outcome`` (``simgen.envs.grasp_world.OUTCOMES``, or ``"reset"``), ``grasped_instance``,
 ``removed``, ``knocked_off``, ``collided_with`` (on a collision: the instance id the hand touched,
-0 for the table), ``opening_after_close``, ``attempts``, ``successes``, ``objects_placed``, ``objects_removed``
+0 for the table), ``opening_after_close``, ``settle_steps`` (simulation steps the scene took to
+come to rest after the attempt), ``attempts``, ``successes``, ``objects_placed``, ``objects_removed``
 (grasped), ``objects_remaining``, ``consecutive_failures``, ``action_clipped`` and, when the
 episode is truncated, ``truncation`` (why). Ground truth goes to ``info["ground_truth"]`` only in
 an environment made with ``ground_truth=True`` (evaluation): per observed slot the NOCS ->
@@ -186,7 +187,9 @@ class GraspEnv(gymnasium.Env):
                                              config.gripper.max_opening)
         self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
         self.attempt_frames: list[np.ndarray] = []
-        #: Wall-clock seconds of the latest resets and steps (the last 1000 of each: bounded in long runs).
+        #: Wall-clock seconds of the latest resets and steps, and of each step's parts: the attempt's
+        #: motions (``attempt_motion``), the settling after it (``settle``) and the new observation
+        #: (``observe``); the last 1000 of each, bounded in long runs.
         self.timings: dict[str, collections.deque] = collections.defaultdict(lambda: collections.deque(maxlen=1000))
 
     def _check_config(self) -> None:
@@ -242,11 +245,15 @@ class GraspEnv(gymnasium.Env):
         self.attempt_frames = []
         frames = self._record_frame() if self.render_mode == "rgb_array" else None
         result = self._world.attempt(grasp, opening, frames)
+        self.timings["attempt_motion"].append(result.motion_s)
+        self.timings["settle"].append(result.settle_s)
         self._attempts += 1
         success = result.outcome == OUTCOME_SUCCESS
         self._successes += int(success)
         self._consecutive_failures = 0 if success else self._consecutive_failures + 1
+        t_observe = time.perf_counter()
         obs = self._observe()
+        self.timings["observe"].append(time.perf_counter() - t_observe)
         terminated = not self._world.objects
         truncation = None
         if not terminated:
@@ -261,6 +268,7 @@ class GraspEnv(gymnasium.Env):
                           knocked_off=result.knocked_off, clipped=bool(np.any(clipped != action)))
         info["opening_after_close"] = result.opening_after_close
         info["collided_with"] = result.collided_with
+        info["settle_steps"] = result.settle_steps
         if truncation:
             info["truncation"] = truncation
         return obs, float(success), terminated, truncation is not None, info

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import time
 
 import numpy as np
 
@@ -69,6 +70,9 @@ class AttemptResult:
         knocked_off: ids that left the table during the attempt or the settling after it.
         opening_after_close: pad distance once the fingers closed, metres.
         collided_with: on a collision outcome, the instance id the hand touched, 0 for the table.
+        settle_steps: simulation steps the scene took to come to rest after the attempt.
+        motion_s, settle_s: wall-clock seconds of the attempt's motions (pre-grasp to lift and
+            check) and of the settling after it.
     """
 
     outcome: str
@@ -77,6 +81,9 @@ class AttemptResult:
     knocked_off: list[int] = dataclasses.field(default_factory=list)
     opening_after_close: float = float("nan")
     collided_with: int | None = None
+    settle_steps: int = 0
+    motion_s: float = 0.0
+    settle_s: float = 0.0
 
 
 #: Where the hand waits between attempts (grasp frame -> world): high above the table, pointing down.
@@ -200,10 +207,13 @@ class GraspWorld:
         cfg, g = self.attempt_config, self.gripper
         dt = self.time_step
         pregrasp = grasp_to_world @ make_transform(translation=[0.0, 0.0, -cfg.pregrasp_distance])
+        t0 = time.perf_counter()
         g.teleport(pregrasp, opening)
         result = self._attempt(grasp_to_world, pregrasp, dt, frames)
         g.park()
-        self.settle()
+        t1 = time.perf_counter()
+        result.settle_steps = self.settle()
+        result.motion_s, result.settle_s = t1 - t0, time.perf_counter() - t1
         result.knocked_off = self.knock_off_check()
         result.removed = ([result.grasped_instance] if result.grasped_instance else []) + result.knocked_off
         return result

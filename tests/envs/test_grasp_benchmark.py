@@ -28,6 +28,11 @@ def test_benchmark_writes_consistent_results(tmp_path):
         assert s["objects_removed"] == s["successes"]
         assert sum(c["placed"] for c in s["per_category"].values()) == s["objects_placed"]
         assert (out / f"episode_tabletop_{name}.gif").stat().st_size > 1000
+        for a in attempts:  # a step is its parts: the attempt's motions, the settling, the observation
+            parts = a["env_attempt_motion_s"] + a["env_settle_s"] + a["env_observe_s"]
+            assert 0 < parts <= a["env_step_s"] and a["settle_steps"] >= 24
+        if s["attempts"]:
+            assert s["timing_s"]["env_settle_p95"] >= s["timing_s"]["env_settle_median"] > 0
     # the oracle's pose errors are those of the truth itself
     for a in results["results"]["tabletop"]["oracle"]["episodes"][0]["attempts"]:
         assert a["rotation_error_deg"] < 1e-3 and a["translation_error_cm"] < 1e-4
