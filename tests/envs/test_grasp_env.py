@@ -190,8 +190,7 @@ def test_settle_stops_when_the_poses_stop_changing(cache_dir):
     assert world.settle() == window  # a settled scene is at rest at the first full window
     body = next(iter(world.bodies.values()))
     pose = world.client.getBasePositionAndOrientation(body)
-    # A body whose pose holds still is at rest whatever velocity is reported for it ...
-    world.client.resetBaseVelocity(body, [0.02, 0.0, 0.0], [0.0, 0.0, 0.5])
+    # The test reads poses only: a pose that held still is at rest ...
     assert world._moved_within([pose], [pose], window)
     # ... and one that moved or turned more than the thresholds allow over the window is not.
     shifted = (np.add(pose[0], [0.002, 0.0, 0.0]), pose[1])
