@@ -37,9 +37,18 @@ Generator (vectorised numpy, some tens of milliseconds per instance for 512 shap
    runs fingers passed between them into the surface (``collision_approach`` on the target).
    The margin covers the simulator's convex decompositions, a little fatter than the shape.
 
+6. Antipodal alignment (``antipodal_alignment``): the shape's unsigned normals (``unsigned_normals``,
+   a PCA of each point's nearest neighbours) at the two patches the closing pads meet first (the
+   points between the pads within ``contact_band`` of each side's outermost one); the grasp's
+   alignment is the smaller over the two sides of the mean |normal . closing axis|. A parallel
+   jaw holds by friction, so a patch sloped beyond the friction cone (35 degrees for the
+   simulator's 0.7 x 1.0 friction) squeezes the object out or lets it slide. ``min_antipodal``
+   drops grasps below it (off by default; ``configs/planner_antipodal.yaml`` sets 0.7).
+
 Quality in [0, 1], the mean of: support (points between the pads over the best candidate's),
 centrality (Gaussian in the TCP's distance to the shape's box centre, sigma = a quarter of the
-box diagonal) and the category's emphasis (``category_emphasis``).
+box diagonal) and the category's emphasis (``category_emphasis``), plus ``antipodal_weight`` times
+the antipodal alignment (weight 0 by default: as a ranking term it changed nothing measurable).
 """
 
 from __future__ import annotations
@@ -95,6 +104,15 @@ class GraspSetConfig:
     #: 0.16 m it raised pile grasp success but removed fewer objects (rounds end when nothing is
     #: feasible), so it is off by default; docs/grasping.md has the figures.
     max_centre_distance: float | None = None
+    #: ``antipodal_alignment``: normals from this many nearest shape points, contact patches this
+    #: deep (m).
+    normal_neighbours: int = 12
+    contact_band: float = 0.005
+    #: Weight of ``antipodal_alignment`` in the quality, beside support, centrality and the
+    #: category's emphasis (weight 1 each); 0 leaves it out.
+    antipodal_weight: float = 0.0
+    #: Drop grasps whose ``antipodal_alignment`` is below this; None keeps them all.
+    min_antipodal: float | None = None
 
 
 @dataclasses.dataclass
@@ -107,6 +125,9 @@ class GraspSet:
         quality: (G,) float64 in [0, 1].
         contact_width: (G,) float64 extent of the shape between the pads along the closing axis, m.
         support: (G,) int64 shape points between the pads.
+        antipodal: (G,) float64 in [0, 1], ``antipodal_alignment``: how squarely the shape's
+            surface faces the pads where they will touch it (1: both contact patches face along
+            the closing axis).
     """
 
     poses: np.ndarray
@@ -114,13 +135,14 @@ class GraspSet:
     quality: np.ndarray
     contact_width: np.ndarray
     support: np.ndarray
+    antipodal: np.ndarray
 
     def __len__(self) -> int:
         return len(self.widths)
 
     @classmethod
     def empty(cls) -> "GraspSet":
-        return cls(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
+        return cls(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0))
 
 
 def approach_directions() -> np.ndarray:
@@ -197,6 +219,36 @@ def gripper_collides(q: np.ndarray, widths: np.ndarray, gripper: GripperGeometry
         inside = gripper.points_inside(q[rows[pick], cols[pick]], float(width), margin=margin)
         counts += np.bincount(rows[pick][inside], minlength=len(q))
     return counts
+
+
+def unsigned_normals(points: np.ndarray, neighbours: int) -> np.ndarray:
+    """(N, 3) unit surface normals of ``points`` (N, 3), up to sign: the least-variance direction
+    of each point's ``neighbours`` nearest neighbours (itself included). The sign does not matter
+    to ``antipodal_alignment``, and orienting normals of a thin wall (a laptop lid, a bowl) from
+    points alone is unreliable."""
+    points = np.asarray(points, dtype=np.float64)
+    k = min(max(neighbours, 3), len(points))
+    if k < 3:
+        return np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    _, index = cKDTree(points).query(points, k=k)
+    local = points[index] - points[index].mean(axis=1, keepdims=True)  # (N, k, 3)
+    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
+    return vectors[:, :, 0]  # eigenvalues ascending: the first is the normal
+
+
+def antipodal_alignment(q: np.ndarray, between: np.ndarray, normal_y: np.ndarray, band: float) -> np.ndarray:
+    """(C,) in [0, 1]: for grasp-frame shape points q (C, N, 3), ``between`` (C, N) the ones between
+    the pads and ``normal_y`` (C, N) the |closing-axis component| of their unit normals, the smaller
+    over the two sides of the mean |n_y| of the points within ``band`` (m) of that side's outermost
+    point (the patch a closing pad meets first). 1: both patches face the pads squarely, as an
+    antipodal grasp needs; low: the pads meet sloped faces and squeeze the object out or slide
+    off it (a wedge, a cylinder pinched off its axis). 0 where a side has no point."""
+    low, high = _extent(q[..., 1], between)
+    sides = []
+    for patch in (between & (q[..., 1] >= high[:, None] - band), between & (q[..., 1] <= low[:, None] + band)):
+        count = patch.sum(axis=1)
+        sides.append(np.where(count > 0, np.where(patch, normal_y, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0))
+    return np.minimum(*sides)
 
 
 def _even_rows(total: int, count: int) -> np.ndarray:
@@ -296,15 +348,26 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     f_idx, tcp, widths, support, contact = f_idx[keep], tcp[keep], widths[keep], support[keep], (high - low)[keep]
 
     R = rotations[f_idx]
+    normals = unsigned_normals(points, config.normal_neighbours)
+    normal_y = np.abs(np.einsum("nj,cj->cn", normals, R[:, :, 1])).astype(np.float32)  # (C, N)
+    antipodal = antipodal_alignment(q[keep], between[keep], normal_y, config.contact_band)
+    if config.min_antipodal is not None:
+        square = antipodal >= config.min_antipodal
+        if not square.any():
+            return GraspSet.empty()
+        f_idx, tcp, widths, support, contact, antipodal, R = (a[square] for a in (f_idx, tcp, widths, support, contact,
+                                                                                  antipodal, R))
     positions = centre + np.einsum("cjk,ck->cj", R, tcp)
     if config.max_centre_distance is not None:
         near = np.linalg.norm(positions - centre, axis=1) <= config.max_centre_distance
         if not near.any():
             return GraspSet.empty()
-        R, positions, tcp, widths, support, contact = (a[near] for a in (R, positions, tcp, widths, support, contact))
+        R, positions, tcp, widths, support, contact, antipodal = (a[near] for a in (R, positions, tcp, widths, support,
+                                                                                    contact, antipodal))
     centrality = np.exp(-0.5 * (np.linalg.norm(positions - centre, axis=1) / (0.25 * diagonal)) ** 2)
-    quality = (support / support.max() + centrality + category_emphasis(category, R, contact, points)) / 3
+    quality = (support / support.max() + centrality + category_emphasis(category, R, contact, points)
+               + config.antipodal_weight * antipodal) / (3 + config.antipodal_weight)
     order = np.argsort(-quality, kind="stable")
     poses = np.stack([make_transform(R[i], positions[i]) for i in order]) if len(order) else np.zeros((0, 4, 4))
     return GraspSet(poses=poses, widths=widths[order], quality=quality[order], contact_width=contact[order],
-                    support=support[order].astype(np.int64))
+                    support=support[order].astype(np.int64), antipodal=antipodal[order].astype(np.float64))

@@ -124,8 +124,9 @@ class BestGraspPolicy:
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
                  max_cloud_checks: int = 200, codec=None, avoid_distance: float = 0.01,
-                 avoid_angle: float = np.deg2rad(15.0)):
-        self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility, codec)
+                 avoid_angle: float = np.deg2rad(15.0), vertical_approach: bool = False):
+        self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility, codec,
+                                          vertical_approach=vertical_approach)
         self.max_cloud_checks = int(max_cloud_checks)
         self.avoid_distance, self.avoid_angle = float(avoid_distance), float(avoid_angle)
 
@@ -137,8 +138,14 @@ class BestGraspPolicy:
         return False
 
     @classmethod
-    def from_env(cls, env, **kwargs) -> "BestGraspPolicy":
-        """A policy with ``env``'s action space and ``env.unwrapped.gripper``."""
+    def from_env(cls, env, planner=None, **kwargs) -> "BestGraspPolicy":
+        """A policy with ``env``'s action space and ``env.unwrapped.gripper``; ``planner``, a
+        ``selfsrpe.envs.planner_config.PlannerConfig``, gives its settings (keyword arguments
+        override them)."""
+        if planner is not None:
+            kwargs = {"grasp_config": planner.grasp_set, "feasibility": planner.feasibility,
+                      "vertical_approach": planner.vertical_approach, "max_cloud_checks": planner.max_cloud_checks,
+                      **kwargs}
         return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE),
                    codec=getattr(env.unwrapped, "action_codec", None), **kwargs)
 

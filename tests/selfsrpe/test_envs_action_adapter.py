@@ -31,7 +31,7 @@ def observation(rotation=np.eye(3), translation=np.zeros(3), camera_to_world=LOO
 
 
 def one_grasp(pose: np.ndarray, width: float = 0.06) -> GraspSet:
-    return GraspSet(pose[None], np.array([width]), np.array([1.0]), np.array([0.03]), np.array([10]))
+    return GraspSet(pose[None], np.array([width]), np.array([1.0]), np.array([0.03]), np.array([10]), np.array([1.0]))
 
 
 def test_object_grasp_maps_through_a_known_pose_exactly():

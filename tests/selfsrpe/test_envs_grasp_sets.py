@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from envs_fixtures import box, cylinder, normalised, ring_bowl
 
-from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, densify, make_grasp_set
+from selfsrpe.envs.grasp_sets import (GraspSet, GraspSetConfig, antipodal_alignment, densify, make_grasp_set,
+                                      unsigned_normals)
 from simgen.envs.gripper_geometry import FRANKA_LIKE
 
 
@@ -137,3 +138,53 @@ def test_grasps_far_from_the_centre_are_dropped_on_request():
     assert distance(every).max() > 0.1
     assert 0 < len(near) == int((distance(every) <= 0.05).sum())
     assert distance(near).max() <= 0.05 + 1e-9
+
+
+def test_unsigned_normals_of_a_plane_and_a_sphere():
+    rng = np.random.default_rng(4)
+    plane = np.column_stack([rng.uniform(-0.05, 0.05, (400, 2)), np.zeros(400)])
+    assert np.all(np.abs(unsigned_normals(plane, 12)[:, 2]) > 0.999)
+    sphere = rng.normal(size=(2000, 3))
+    sphere /= np.linalg.norm(sphere, axis=1, keepdims=True)
+    radial = np.abs(np.sum(unsigned_normals(sphere, 12) * sphere, axis=1))
+    assert np.median(radial) > 0.99
+
+
+def test_antipodal_alignment_is_the_worse_of_the_two_contact_patches():
+    # two candidates over 4 points at y = -2, -1.8, 1.9, 2 cm: candidate 0 meets faces square on
+    # both sides; candidate 1 meets a 60 degree slope (|n_y| = 0.5) on the +y side
+    q = np.zeros((2, 4, 3))
+    q[:, :, 1] = [-0.02, -0.018, 0.019, 0.02]
+    between = np.ones((2, 4), dtype=bool)
+    normal_y = np.array([[1.0, 1.0, 1.0, 1.0], [1.0, 0.2, 0.5, 0.5]])
+    result = antipodal_alignment(q, between, normal_y, band=0.005)
+    # band 5 mm: the -y patch is points 0 and 1 (mean 0.6 for candidate 1), the +y patch 2 and 3
+    np.testing.assert_allclose(result, [1.0, 0.5])
+    between[1, 2:] = False  # nothing on the +y side: the extremes are then both on -y, same patch
+    assert antipodal_alignment(q, between, normal_y, band=0.005)[1] == pytest.approx(0.6)
+
+
+def test_sphere_grasps_through_the_centre_are_antipodal_and_off_centre_ones_are_not():
+    """Pads closing through a 5 cm ball's centre meet its surface square on; a pinch 1.5 cm beside
+    the centre (an x offset, which the camera category gets) meets it at a slope. ``min_antipodal``
+    keeps exactly the grasps at or above it."""
+    rng = np.random.default_rng(5)
+    ball = rng.normal(size=(3000, 3))
+    ball = 0.025 * ball / np.linalg.norm(ball, axis=1, keepdims=True)
+    shape, scale = normalised(ball)
+    config = GraspSetConfig(x_offset_step=0.015, max_x_offsets=3)
+    every = make_grasp_set(shape, scale, "camera", config=config)
+    assert len(every) and np.all((every.antipodal >= 0) & (every.antipodal <= 1))
+    centre = (shape.max(0) + shape.min(0)) / 2 * scale
+    closing_line_offset = np.abs(np.einsum("gi,gi->g", every.poses[:, :3, 3] - centre, every.poses[:, :3, 0]))
+    offset_along_y = np.abs(np.einsum("gi,gi->g", every.poses[:, :3, 3] - centre, every.poses[:, :3, 1]))
+    through = (closing_line_offset < 0.003) & (offset_along_y < 0.003)
+    assert through.any() and (~through).any()
+    assert np.median(every.antipodal[through]) > 0.85 > np.median(every.antipodal[~through])
+    square = make_grasp_set(shape, scale, "camera", config=dataclasses.replace(config, min_antipodal=0.85))
+    assert 0 < len(square) == int((every.antipodal >= 0.85).sum())
+    assert np.all(square.antipodal >= 0.85)
+    # the ranking term, off by default, reorders without dropping
+    weighted = make_grasp_set(shape, scale, "camera", config=dataclasses.replace(config, antipodal_weight=1.0))
+    assert len(weighted) == len(every)
+    assert np.corrcoef(weighted.quality, weighted.antipodal)[0, 1] > np.corrcoef(every.quality, every.antipodal)[0, 1]

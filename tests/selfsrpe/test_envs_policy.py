@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
+from gymnasium import spaces
 from envs_fixtures import FakeGraspEnv
 
 from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper, action_to_pose, centroid_topdown_action
@@ -118,3 +120,32 @@ def test_best_grasp_keeps_clear_of_the_other_estimated_shapes():
     assert not np.allclose(second.grasp_to_world, first.grasp_to_world)
     policy.adapter.feasibility = type(policy.adapter.feasibility)(shape_collision_tolerance=None)
     np.testing.assert_allclose(policy(moved).grasp_to_world, first.grasp_to_world)
+
+
+def test_planner_config_loads_from_yaml_and_sets_the_policy(tmp_path):
+    from selfsrpe.envs.planner_config import PlannerConfig, load_planner_config
+    from simgen.config import ConfigError
+
+    path = tmp_path / "planner.yaml"
+    path.write_text("grasp_set: {min_antipodal: 0.7, lateral_step: 0.01}\nfeasibility: {topdown_weight: 1.0}\n"
+                    "vertical_approach: true\nmax_cloud_checks: 50\n")
+    planner = load_planner_config(path)
+    assert planner.grasp_set.min_antipodal == 0.7 and planner.grasp_set.lateral_step == 0.01
+    assert planner.grasp_set.reach == PlannerConfig().grasp_set.reach  # the rest keep their defaults
+    assert load_planner_config(None) == PlannerConfig()
+    space = spaces.Box(-1.0, 1.0, (7,), np.float32)
+
+    class Env:
+        action_space = space
+        unwrapped = None
+
+    policy = BestGraspPolicy.from_env(Env(), planner=planner)
+    assert policy.adapter.grasp_config == planner.grasp_set
+    assert policy.adapter.feasibility.topdown_weight == 1.0
+    assert policy.adapter.vertical_approach and policy.max_cloud_checks == 50
+    assert BestGraspPolicy.from_env(Env(), planner=planner, max_cloud_checks=7).max_cloud_checks == 7
+    path.write_text("grasp_set: {min_antipodal: 0.7}\nfeasability: {}\n")
+    with pytest.raises(ConfigError, match="unknown key 'feasability'"):
+        load_planner_config(path)
+    with pytest.raises(ConfigError, match="max_cloud_checks"):
+        PlannerConfig(max_cloud_checks=0)

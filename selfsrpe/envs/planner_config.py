@@ -1,0 +1,53 @@
+"""The grasp planner's settings as one typed configuration, loadable from YAML.
+
+``PlannerConfig`` gathers what ``BestGraspPolicy`` takes: how grasp sets are generated
+(``GraspSetConfig``), the feasibility checks and ranking weights (``GraspFeasibility``), the
+world's straight-down approach (``vertical_approach``) and how many ranked candidates are checked
+against the clouds (``max_cloud_checks``). A YAML file gives any subset of these; unknown keys are
+errors that name the file and the key::
+
+    # configs/planner_antipodal.yaml
+    grasp_set:
+      min_antipodal: 0.7
+
+``scripts/grasp_benchmark.py --planner FILE`` runs every estimator with it and records it in
+``results.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from selfsrpe.envs.action_adapter import GraspFeasibility
+from selfsrpe.envs.grasp_sets import GraspSetConfig
+from simgen.config import ConfigError, as_plain_dict, load_dataclass, load_yaml_mapping
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """Settings of ``BestGraspPolicy`` (the defaults are the benchmark's planner)."""
+
+    grasp_set: GraspSetConfig = GraspSetConfig()
+    feasibility: GraspFeasibility = GraspFeasibility()
+    vertical_approach: bool = False
+    max_cloud_checks: int = 200
+
+    def __post_init__(self) -> None:
+        if self.max_cloud_checks < 1:
+            raise ConfigError(f"max_cloud_checks: must be >= 1, got {self.max_cloud_checks}")
+        if self.grasp_set.min_antipodal is not None and not 0.0 <= self.grasp_set.min_antipodal <= 1.0:
+            raise ConfigError(f"grasp_set.min_antipodal: must lie in [0, 1] (or null), got {self.grasp_set.min_antipodal}")
+        if self.grasp_set.antipodal_weight < 0:
+            raise ConfigError(f"grasp_set.antipodal_weight: must be >= 0, got {self.grasp_set.antipodal_weight}")
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (YAML/JSON ready)."""
+        return as_plain_dict(self)
+
+
+def load_planner_config(path: str | Path | None) -> PlannerConfig:
+    """The ``PlannerConfig`` of a YAML file (any subset of the fields); the defaults when None."""
+    if path is None:
+        return PlannerConfig()
+    return load_dataclass(PlannerConfig, load_yaml_mapping(path), str(path))
