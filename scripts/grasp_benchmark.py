@@ -78,16 +78,18 @@ def pose_errors(info_before: dict, estimates: list, instance_id: int) -> dict:
     }
 
 
-def run_round(env_id: str, estimator, name: str, seed: int, record: bool, attempt_fallbacks: bool = False) -> dict:
+def run_round(env_id: str, estimator, name: str, seed: int, record: bool, attempt_fallbacks: bool = False,
+              planner=None) -> dict:
     """One episode; returns its attempts, counts, timings and (``record``) the frames.
 
     When the policy finds no feasible grasp (a ``GraspChoice.fallback``) the round ends, as in
-    VGN, unless ``attempt_fallbacks``.
+    VGN, unless ``attempt_fallbacks``. ``planner``: the policy's ``PlannerConfig`` (None: the
+    defaults).
     """
     env = gymnasium.make(env_id, ground_truth=True, render_mode="rgb_array" if record else None)
     base = env.unwrapped
     wrapped = env if name == FLOOR else EstimatorWrapper(env, estimator)
-    policy = None if name == FLOOR else BestGraspPolicy.from_env(env)
+    policy = None if name == FLOOR else BestGraspPolicy.from_env(env, planner=planner)
     t0 = time.perf_counter()
     obs, info = wrapped.reset(seed=seed)
     reset_total = time.perf_counter() - t0
@@ -259,6 +261,9 @@ def main(argv=None) -> int:
                    help="settings file of ESTIMATOR (icp or a checkpoint, as given to --estimator) on RECIPE, as "
                         "`selfsrpe evaluate --estimator-config` takes it; repeatable. The held-out pile evaluation "
                         "runs the networks without their upright term: pile CKPT configs/network_no_upright.yaml")
+    p.add_argument("--planner", type=Path, metavar="YAML",
+                   help="grasp planner settings (selfsrpe.envs.planner_config.PlannerConfig; any subset of its "
+                        "fields), for every estimator but the floor; e.g. configs/planner_antipodal.yaml")
     p.add_argument("--attempt-fallbacks", action="store_true",
                    help="when the policy finds no feasible grasp, attempt its fallback instead of ending the round")
     args = p.parse_args(argv)
@@ -277,6 +282,15 @@ def main(argv=None) -> int:
         if not Path(path).is_file():
             p.error(f"--config {recipe} {name} {path}: no such file")
         configs[(recipe, name)] = path
+    from simgen.config import ConfigError
+    from selfsrpe.envs.planner_config import load_planner_config
+
+    if args.planner is not None and not args.planner.is_file():
+        p.error(f"--planner {args.planner}: no such file")
+    try:
+        planner = load_planner_config(args.planner)
+    except ConfigError as exc:
+        p.error(f"--planner: {exc}")
     cpus = sorted(os.sched_getaffinity(0))[: args.cores]
     os.sched_setaffinity(0, cpus)
     import torch
@@ -285,7 +299,9 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     results = {"protocol": {"rounds": args.rounds, "seed": args.seed, "recipes": args.recipe,
                             "estimators": args.estimator, "cores": len(cpus),
-                            "estimator_configs": {f"{r}/{n}": str(c) for (r, n), c in configs.items()}},
+                            "estimator_configs": {f"{r}/{n}": str(c) for (r, n), c in configs.items()},
+                            "planner_file": None if args.planner is None else str(args.planner),
+                            "planner": planner.to_dict()},
                "machine": {"platform": platform.platform(), "processor": platform.processor(),
                            "python": sys.version.split()[0], "torch": torch.__version__}, "results": {}}
     from selfsrpe.envs.estimator_wrapper import resolve_estimator
@@ -301,7 +317,7 @@ def main(argv=None) -> int:
                 for r in range(args.rounds):
                     record = r == 0 and not args.no_gif
                     rounds.append(run_round(RECIPE_IDS[recipe], estimator, name, round_seed(args.seed, recipe, r), record,
-                                            args.attempt_fallbacks))
+                                            args.attempt_fallbacks, planner))
                     s = rounds[-1]
                     bar.set_postfix_str(f"{recipe}/{label}: {sum(a['outcome'] == 'success' for a in s['attempts'])}"
                                         f"/{len(s['attempts'])} grasps")

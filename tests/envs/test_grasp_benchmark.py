@@ -37,6 +37,11 @@ def test_benchmark_writes_consistent_results(tmp_path):
     for a in results["results"]["tabletop"]["oracle"]["episodes"][0]["attempts"]:
         assert a["rotation_error_deg"] < 1e-3 and a["translation_error_cm"] < 1e-4
     assert "| tabletop | oracle |" in (out / "results.md").read_text()
+    # the planner's settings are recorded (the defaults here)
+    from selfsrpe.envs.planner_config import PlannerConfig
+
+    assert results["protocol"]["planner_file"] is None
+    assert results["protocol"]["planner"] == json.loads(json.dumps(PlannerConfig().to_dict()))
 
 
 def test_estimator_configs_are_checked_before_any_round(tmp_path):
@@ -48,5 +53,13 @@ def test_estimator_configs_are_checked_before_any_round(tmp_path):
                          (["tabletop", "centroid", str(config)], "'centroid' is not an --estimator"),
                          (["tabletop", "icp", str(tmp_path / "missing.yaml")], "no such file")):
         run = subprocess.run(base + ["--config", *bad], capture_output=True, text=True, timeout=120)
+        assert run.returncode == 2 and message in run.stderr, run.stderr[-1000:]
+    typo = tmp_path / "planner.yaml"
+    typo.write_text("grasp_set: {min_antipodl: 0.7}\n")
+    out_of_range = tmp_path / "planner_range.yaml"
+    out_of_range.write_text("grasp_set: {min_antipodal: 1.5}\n")
+    for bad, message in ((tmp_path / "missing.yaml", "no such file"), (typo, "unknown key 'min_antipodl'"),
+                         (out_of_range, "min_antipodal: must lie in [0, 1]")):
+        run = subprocess.run(base + ["--planner", str(bad)], capture_output=True, text=True, timeout=120)
         assert run.returncode == 2 and message in run.stderr, run.stderr[-1000:]
     assert not (tmp_path / "bench").exists()
