@@ -95,9 +95,21 @@ class GraspEnvConfig:
     prior_points: int = 2048
     #: Ground-truth complete-shape points per instance (``info["ground_truth"]["dense_points"]``).
     dense_points: int = 2048
+    #: (min, max) metres from the look-at point that the env's camera is drawn at; None keeps the
+    #: recipe's. The recipes' 0.6-0.9 m (packed, pile) suit datasets, but at that range 36 % of the
+    #: packed scenes' objects stuck out of the 640x480 image (tall bottles at its top edge), and
+    #: the planners put fingers where the camera never looked; at 0.85-1.1 m 11 % do
+    #: (docs/grasping.md). The elevation and azimuth stay the recipe's.
+    camera_distance: tuple[float, float] | None = (0.85, 1.1)
     attempt: AttemptConfig = AttemptConfig()
     gripper: GripperGeometry = GripperGeometry()
     dynamics: GripperDynamics = GripperDynamics()
+
+    def __post_init__(self) -> None:
+        if self.camera_distance is not None:
+            low, high = self.camera_distance
+            if not 0 < low <= high:
+                raise ConfigError(f"camera_distance: expected 0 < min <= max metres, got {list(self.camera_distance)}")
 
 
 @functools.lru_cache(maxsize=8)
@@ -217,7 +229,8 @@ class GraspEnv(gymnasium.Env):
         rejections: collections.Counter = collections.Counter()
         scene = self._generator.settle_scene(0, layout_rng, rejections)
         cam = self.recipe.camera
-        self.camera_to_world = sample_camera_to_world(layout_rng, cam.distance, cam.elevation, cam.azimuth,
+        distance = cam.distance if self.config.camera_distance is None else self.config.camera_distance
+        self.camera_to_world = sample_camera_to_world(layout_rng, distance, cam.elevation, cam.azimuth,
                                                       cam.look_at_jitter, np.zeros(3))
         self._world = GraspWorld(scene.objects, self.recipe.table, self.recipe.physics, self.config.gripper,
                                  self.config.dynamics, self.config.attempt, self.cache_dir, self._inertials)

@@ -278,3 +278,26 @@ def test_simgen_envs_never_imports_selfsrpe():
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             assert not any(n.split(".")[0] == "selfsrpe" for n in names), f"{path.name} imports {names}"
+
+
+def view_distance(camera_to_world: np.ndarray) -> float:
+    """Metres along the camera's optical axis (OpenCV z) from its centre to the table plane z = 0:
+    the distance the camera was drawn at, since it looks at a point on the table."""
+    eye, forward = camera_to_world[:3, 3], camera_to_world[:3, 2]
+    return float(-eye[2] / forward[2])
+
+
+def test_camera_distance_comes_from_the_env_config_or_the_recipe(cache_dir):
+    fixed = make_small(cache_dir=cache_dir, config=dataclasses.replace(SMALL, camera_distance=(1.05, 1.05)))
+    recipe_range = make_small(cache_dir=cache_dir, config=dataclasses.replace(SMALL, camera_distance=None))
+    low, high = recipe_range.unwrapped.recipe.camera.distance
+    for seed in range(3):
+        assert view_distance(fixed.reset(seed=seed)[0]["camera_to_world"]) == pytest.approx(1.05, abs=1e-4)
+        d = view_distance(recipe_range.reset(seed=seed)[0]["camera_to_world"])
+        assert low - 1e-4 <= d <= high + 1e-4
+    fixed.close()
+    recipe_range.close()
+    assert GraspEnvConfig().camera_distance == (0.85, 1.1)
+    for bad in ((0.0, 1.0), (1.2, 0.9)):
+        with pytest.raises(ConfigError, match="camera_distance"):
+            GraspEnvConfig(camera_distance=bad)
