@@ -59,6 +59,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from simgen import Y_SYMMETRIC_CATEGORIES
+from simgen.config import ConfigError
 from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
 from simgen.transforms import make_transform
 
@@ -113,6 +114,12 @@ class GraspSetConfig:
     antipodal_weight: float = 0.0
     #: Drop grasps whose ``antipodal_alignment`` is below this; None keeps them all.
     min_antipodal: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.min_antipodal is not None and not 0.0 <= self.min_antipodal <= 1.0:
+            raise ConfigError(f"min_antipodal: must lie in [0, 1] (or null), got {self.min_antipodal}")
+        if self.antipodal_weight < 0:
+            raise ConfigError(f"antipodal_weight: must be >= 0, got {self.antipodal_weight}")
 
 
 @dataclasses.dataclass

@@ -36,10 +36,6 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if self.max_cloud_checks < 1:
             raise ConfigError(f"max_cloud_checks: must be >= 1, got {self.max_cloud_checks}")
-        if self.grasp_set.min_antipodal is not None and not 0.0 <= self.grasp_set.min_antipodal <= 1.0:
-            raise ConfigError(f"grasp_set.min_antipodal: must lie in [0, 1] (or null), got {self.grasp_set.min_antipodal}")
-        if self.grasp_set.antipodal_weight < 0:
-            raise ConfigError(f"grasp_set.antipodal_weight: must be >= 0, got {self.grasp_set.antipodal_weight}")
 
     def to_dict(self) -> dict:
         """Plain nested dict (YAML/JSON ready)."""
