@@ -9,7 +9,8 @@ follows VGN's protocol:
    touching anything there fails the attempt (``collision_pregrasp``);
 2. approach along z to the grasp pose, simulated; touching anything on the way fails it
    (``collision_approach``);
-3. close the fingers with their force limit; nothing between them fails it (``empty``);
+3. close the fingers with their force limit until they stall (at most ``close_steps``); nothing
+   between them fails it (``empty``);
 4. lift ``lift_height`` straight up and hold; the attempt succeeds if an object is still between
    both fingers, off the table, and rose with the hand (``min_lift_fraction``), else it ``slipped``.
 
@@ -25,6 +26,7 @@ import time
 
 import numpy as np
 
+from simgen.config import ConfigError
 from simgen.envs.gripper import Gripper, GripperDynamics
 from simgen.envs.gripper_geometry import GripperGeometry
 from simgen.physics import PhysicsWorld
@@ -49,7 +51,12 @@ class AttemptConfig:
     lift_height: float = 0.12
     approach_speed: float = 0.1
     lift_speed: float = 0.2
+    #: The most steps the fingers close for before the lift.
     close_steps: int = 120
+    #: The close stops early once the opening changed by at most ``close_stall_tolerance`` (m) over
+    #: ``close_stall_window`` steps (the pads stalled on the object); 0 closes for ``close_steps``.
+    close_stall_window: int = 8
+    close_stall_tolerance: float = 2e-4
     hold_steps: int = 60
     #: An object counts as held when, after the lift, it is still between both fingers, off the
     #: table, and its centre of mass rose by this fraction of ``lift_height`` (a long object held
@@ -57,6 +64,11 @@ class AttemptConfig:
     min_lift_fraction: float = 0.5
     #: Steps the scene may take to come to rest after an attempt (less if it is at rest sooner).
     max_settle_steps: int = 480
+
+    def __post_init__(self) -> None:
+        if self.close_stall_window < 0 or self.close_stall_tolerance < 0:
+            raise ConfigError(f"attempt: close_stall_window and close_stall_tolerance must be >= 0, got "
+                              f"{self.close_stall_window} and {self.close_stall_tolerance}")
 
 
 @dataclasses.dataclass
@@ -231,7 +243,7 @@ class GraspWorld:
         if frames:
             self._sync_poses()
             frames()
-        g.close(cfg.close_steps)
+        g.close(cfg.close_steps, cfg.close_stall_window, cfg.close_stall_tolerance)
         width = g.opening()
         if frames:
             self._sync_poses()

@@ -11,6 +11,7 @@ z the approach direction, y the closing axis. The URDF's base link frame is the 
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import os
 import tempfile
@@ -183,13 +184,28 @@ class Gripper:
         self.client.setJointMotorControl2(self.body, joint, pybullet.POSITION_CONTROL, targetPosition=q,
                                           force=self.dynamics.finger_force, maxVelocity=self.dynamics.finger_speed)
 
-    def close(self, steps: int) -> None:
-        """Drive both fingers toward zero with the force limit and simulate ``steps`` steps."""
+    def close(self, steps: int, stall_window: int = 0, stall_tolerance: float = 0.0) -> int:
+        """Drive both fingers toward zero with the force limit and simulate at most ``steps`` steps;
+        returns the steps simulated.
+
+        With ``stall_window`` > 0 it stops early once the opening changed by at most
+        ``stall_tolerance`` (m) over the last ``stall_window`` steps: the pads are on the object (or
+        closed on nothing) and the motors push at their force limit, which they keep doing while
+        later motions are simulated.
+        """
         for joint in (self.LEFT, self.RIGHT):
             self._drive(joint, 0.0)
         self._hold(self._target)
-        for _ in range(steps):
+        history = collections.deque(maxlen=stall_window + 1) if stall_window > 0 else None
+        if history is not None:
+            history.append(self.opening())
+        for step in range(1, steps + 1):
             self.client.stepSimulation()
+            if history is not None:
+                history.append(self.opening())
+                if len(history) == history.maxlen and abs(history[0] - history[-1]) <= stall_tolerance:
+                    return step
+        return steps
 
     def opening(self) -> float:
         """Current distance between the pads, metres."""

@@ -301,3 +301,35 @@ def test_camera_distance_comes_from_the_env_config_or_the_recipe(cache_dir):
     for bad in ((0.0, 1.0), (1.2, 0.9)):
         with pytest.raises(ConfigError, match="camera_distance"):
             GraspEnvConfig(camera_distance=bad)
+
+
+def test_the_close_stops_once_the_pads_stall_on_the_object():
+    from pybullet_utils import bullet_client
+
+    from simgen.envs.gripper import Gripper, GripperDynamics
+    from simgen.envs.gripper_geometry import GripperGeometry
+
+    client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+    try:
+        client.setGravity(0, 0, 0)
+        hand_pose = make_transform(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.5])  # pointing down
+        gripper = Gripper(client, GripperGeometry(), GripperDynamics(), hand_pose)
+        box_half_width = 0.02  # a 4 cm block between the pads (closing axis y)
+        shape = client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[0.01, box_half_width, 0.01])
+        box = client.createMultiBody(0.0, shape, basePosition=[0.0, 0.0, 0.5])  # static: it cannot slide away
+        gripper.teleport(hand_pose, 0.08)
+        stalled = gripper.close(240, stall_window=8, stall_tolerance=2e-4)
+        assert 8 <= stalled < 240  # 2 cm a finger at 0.1 m/s is 48 steps
+        assert gripper.opening() == pytest.approx(2 * box_half_width, abs=2e-3)
+        assert box in gripper.bodies_between_fingers()
+        client.removeBody(box)
+        gripper.teleport(hand_pose, 0.08)
+        assert gripper.close(240) == 240  # no stall test: every step is simulated
+        assert gripper.opening() < 1e-3  # closed on nothing
+    finally:
+        client.disconnect()
+
+
+def test_attempt_config_rejects_a_negative_stall_window():
+    with pytest.raises(ConfigError, match="close_stall_window"):
+        AttemptConfig(close_stall_window=-1)
