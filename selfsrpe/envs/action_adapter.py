@@ -117,6 +117,19 @@ def action_to_pose(action: np.ndarray) -> tuple[np.ndarray, float]:
     return make_transform(Rotation.from_rotvec(action[3:6]).as_matrix(), action[:3]), float(action[6])
 
 
+def world_approach_directions(ring: int, angle_deg: float) -> np.ndarray:
+    """(1 + ring, 3) unit world approach directions: straight down (0, 0, -1), then ``ring``
+    directions ``angle_deg`` degrees from it, evenly spaced in azimuth from world +x."""
+    if ring < 0 or not 0.0 <= angle_deg < 90.0:
+        raise ValueError(f"world_approach_directions: need ring >= 0 and 0 <= angle < 90 degrees, got {ring}, "
+                         f"{angle_deg}")
+    tilt = np.deg2rad(angle_deg)
+    azimuths = 2 * np.pi * np.arange(ring) / max(ring, 1)
+    ring_dirs = np.stack([np.sin(tilt) * np.cos(azimuths), np.sin(tilt) * np.sin(azimuths),
+                          np.full(ring, -np.cos(tilt))], axis=1)
+    return np.concatenate([[[0.0, 0.0, -1.0]], ring_dirs.reshape(-1, 3)])
+
+
 class WorldActionCodec:
     """The plain world action layout ``[x, y, z, rx, ry, rz, width]`` (``pose_to_action``)."""
 
@@ -138,17 +151,21 @@ class GraspActionAdapter:
         grasp_config: how grasp sets are generated from the estimates.
         feasibility: the checks and the ranking weights (module docstring).
         codec: world grasp <-> action (``encode``/``decode``); ``WorldActionCodec`` by default.
-        vertical_approach: also generate grasps approaching straight down in the world (the
-            estimate's pose turns world -z into the object frame; ``make_grasp_set``'s
-            ``extra_directions``). Off by default: on the oracle's 10 pile rounds it gave more
-            slipped grasps, not fewer.
+        vertical_approach: also generate grasps approaching straight down in the world and
+            along ``vertical_ring`` directions ``vertical_ring_angle`` degrees from it
+            (``world_approach_directions``; the estimate's pose turns them into the object
+            frame, ``make_grasp_set``'s ``extra_directions``). An object lying tilted has few of
+            the object frame's 14 fixed directions within the 45 degrees of vertical that
+            ``max_approach_up`` allows.
     """
 
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
-                 codec=None, vertical_approach: bool = False):
+                 codec=None, vertical_approach: bool = False, vertical_ring: int = 6,
+                 vertical_ring_angle: float = 25.0):
         self.action_space = action_space
         self.vertical_approach = bool(vertical_approach)
+        self.world_directions = world_approach_directions(vertical_ring, vertical_ring_angle)
         self.gripper = gripper
         self.grasp_config = grasp_config
         self.feasibility = feasibility
@@ -177,9 +194,11 @@ class GraspActionAdapter:
             return GraspSet.empty()
         estimate = obs["estimate"]
         category = CATEGORIES[int(np.asarray(obs["categories"])[slot])]
-        down = object_to_world(obs, slot)[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # world down, object frame
+        extra = None
+        if self.vertical_approach:  # rows d -> R^T d: the world directions in the object frame
+            extra = self.world_directions @ object_to_world(obs, slot)[:3, :3]
         return make_grasp_set(estimate["shape"][slot], float(estimate["scale"][slot]), category, self.gripper,
-                              self.grasp_config, extra_directions=down[None] if self.vertical_approach else None)
+                              self.grasp_config, extra_directions=extra)
 
     def world_poses(self, obs: dict, slot: int, grasps: GraspSet) -> np.ndarray:
         """(G, 4, 4) grasp -> world poses of ``grasps`` of slot ``slot``."""

@@ -2,8 +2,9 @@
 
 ``PlannerConfig`` gathers what ``BestGraspPolicy`` takes: how grasp sets are generated
 (``GraspSetConfig``), the feasibility checks and ranking weights (``GraspFeasibility``), the
-world's straight-down approach (``vertical_approach``) and how many ranked candidates are checked
-against the clouds (``max_cloud_checks``). A YAML file gives any subset of these; unknown keys are
+world's near-vertical approaches (``vertical_approach``, ``vertical_ring``,
+``vertical_ring_angle``) and how many ranked candidates are checked against the clouds
+(``max_cloud_checks``). A YAML file gives any subset of these; unknown keys are
 errors that name the file and the key::
 
     # configs/planner_antipodal.yaml
@@ -31,9 +32,16 @@ class PlannerConfig:
     grasp_set: GraspSetConfig = GraspSetConfig()
     feasibility: GraspFeasibility = GraspFeasibility()
     vertical_approach: bool = False
+    #: With ``vertical_approach``: directions around straight down, and their angle from it (degrees).
+    vertical_ring: int = 6
+    vertical_ring_angle: float = 25.0
     max_cloud_checks: int = 200
 
     def __post_init__(self) -> None:
+        if self.vertical_ring < 0:
+            raise ConfigError(f"vertical_ring: must be >= 0, got {self.vertical_ring}")
+        if not 0.0 <= self.vertical_ring_angle < 90.0:
+            raise ConfigError(f"vertical_ring_angle: must lie in [0, 90) degrees, got {self.vertical_ring_angle}")
         if self.max_cloud_checks < 1:
             raise ConfigError(f"max_cloud_checks: must be >= 1, got {self.max_cloud_checks}")
 

@@ -124,9 +124,11 @@ class BestGraspPolicy:
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
                  max_cloud_checks: int = 200, codec=None, avoid_distance: float = 0.01,
-                 avoid_angle: float = np.deg2rad(15.0), vertical_approach: bool = False):
+                 avoid_angle: float = np.deg2rad(15.0), vertical_approach: bool = False, vertical_ring: int = 6,
+                 vertical_ring_angle: float = 25.0):
         self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility, codec,
-                                          vertical_approach=vertical_approach)
+                                          vertical_approach=vertical_approach, vertical_ring=vertical_ring,
+                                          vertical_ring_angle=vertical_ring_angle)
         self.max_cloud_checks = int(max_cloud_checks)
         self.avoid_distance, self.avoid_angle = float(avoid_distance), float(avoid_angle)
 
@@ -144,7 +146,8 @@ class BestGraspPolicy:
         override them)."""
         if planner is not None:
             kwargs = {"grasp_config": planner.grasp_set, "feasibility": planner.feasibility,
-                      "vertical_approach": planner.vertical_approach, "max_cloud_checks": planner.max_cloud_checks,
+                      "vertical_approach": planner.vertical_approach, "vertical_ring": planner.vertical_ring,
+                      "vertical_ring_angle": planner.vertical_ring_angle, "max_cloud_checks": planner.max_cloud_checks,
                       **kwargs}
         return cls(env.action_space, getattr(env.unwrapped, "gripper", FRANKA_LIKE),
                    codec=getattr(env.unwrapped, "action_codec", None), **kwargs)

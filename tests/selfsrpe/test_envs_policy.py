@@ -128,7 +128,7 @@ def test_planner_config_loads_from_yaml_and_sets_the_policy(tmp_path):
 
     path = tmp_path / "planner.yaml"
     path.write_text("grasp_set: {min_antipodal: 0.7, lateral_step: 0.01}\nfeasibility: {topdown_weight: 1.0}\n"
-                    "vertical_approach: true\nmax_cloud_checks: 50\n")
+                    "vertical_approach: true\nvertical_ring: 4\nmax_cloud_checks: 50\n")
     planner = load_planner_config(path)
     assert planner.grasp_set.min_antipodal == 0.7 and planner.grasp_set.lateral_step == 0.01
     assert planner.grasp_set.reach == PlannerConfig().grasp_set.reach  # the rest keep their defaults
@@ -143,9 +143,52 @@ def test_planner_config_loads_from_yaml_and_sets_the_policy(tmp_path):
     assert policy.adapter.grasp_config == planner.grasp_set
     assert policy.adapter.feasibility.topdown_weight == 1.0
     assert policy.adapter.vertical_approach and policy.max_cloud_checks == 50
+    assert len(policy.adapter.world_directions) == 5  # straight down and a ring of 4
     assert BestGraspPolicy.from_env(Env(), planner=planner, max_cloud_checks=7).max_cloud_checks == 7
     path.write_text("grasp_set: {min_antipodal: 0.7}\nfeasability: {}\n")
     with pytest.raises(ConfigError, match="unknown key 'feasability'"):
         load_planner_config(path)
     with pytest.raises(ConfigError, match="max_cloud_checks"):
         PlannerConfig(max_cloud_checks=0)
+    with pytest.raises(ConfigError, match="vertical_ring_angle"):
+        PlannerConfig(vertical_ring_angle=95.0)
+
+
+def test_world_approach_directions_are_straight_down_and_a_ring_at_the_angle():
+    from selfsrpe.envs.action_adapter import world_approach_directions
+
+    directions = world_approach_directions(6, 25.0)
+    assert directions.shape == (7, 3)
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=1), 1.0)
+    np.testing.assert_allclose(directions[0], [0.0, 0.0, -1.0])
+    np.testing.assert_allclose(np.degrees(np.arccos(-directions[1:, 2])), 25.0)
+    azimuths = np.degrees(np.arctan2(directions[1:, 1], directions[1:, 0])) % 360
+    np.testing.assert_allclose(np.sort(azimuths), np.arange(6) * 60.0, atol=1e-9)
+    assert world_approach_directions(0, 25.0).shape == (1, 3)
+    with pytest.raises(ValueError, match="ring"):
+        world_approach_directions(-1, 25.0)
+    with pytest.raises(ValueError, match="angle"):
+        world_approach_directions(6, 90.0)
+
+
+def test_vertical_approach_gives_a_tilted_can_grasps_from_straight_above():
+    from scipy.spatial.transform import Rotation
+
+    env = EstimatorWrapper(FakeGraspEnv(ground_truth=True), "oracle", shape_points=512)
+    obs, _ = env.reset(seed=0)
+    slot = int(np.flatnonzero(obs["valid"])[0])
+    # Tilt the can's estimate 35 degrees about world x, about its own centre: none of the object
+    # frame's fixed directions (axes, cube diagonals) is then within 10 degrees of world down.
+    C = obs["camera_to_world"][:3, :3].astype(np.float64)
+    tilt = Rotation.from_euler("x", 35, degrees=True).as_matrix()
+    R = obs["estimate"]["rotation"][slot].astype(np.float64)
+    obs["estimate"]["rotation"][slot] = (C.T @ tilt @ C @ R).astype(np.float32)
+
+    def steepest(policy) -> float:
+        adapter = policy.adapter
+        poses = adapter.world_poses(obs, slot, adapter.grasp_set(obs, slot))
+        return float(np.degrees(np.arccos(np.clip(-poses[:, 2, 2], -1, 1))).min())  # approach angle to down
+
+    assert steepest(BestGraspPolicy.from_env(env)) > 10.0
+    assert steepest(BestGraspPolicy.from_env(env, vertical_approach=True)) < 0.05  # float32 rotations
+    assert steepest(BestGraspPolicy.from_env(env, vertical_approach=True, vertical_ring=0)) < 0.05
