@@ -263,7 +263,7 @@ def main(argv=None) -> int:
                         "runs the networks without their upright term: pile CKPT configs/network_no_upright.yaml")
     p.add_argument("--planner", type=Path, metavar="YAML",
                    help="grasp planner settings (selfsrpe.envs.planner_config.PlannerConfig; any subset of its "
-                        "fields), for every estimator but the floor; e.g. configs/planner_antipodal.yaml")
+                        "fields), for every estimator but the floor; e.g. configs/planner_unfiltered.yaml")
     p.add_argument("--attempt-fallbacks", action="store_true",
                    help="when the policy finds no feasible grasp, attempt its fallback instead of ending the round")
     args = p.parse_args(argv)

@@ -161,7 +161,7 @@ class GraspActionAdapter:
 
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
-                 codec=None, vertical_approach: bool = False, vertical_ring: int = 6,
+                 codec=None, vertical_approach: bool = True, vertical_ring: int = 6,
                  vertical_ring_angle: float = 25.0):
         self.action_space = action_space
         self.vertical_approach = bool(vertical_approach)

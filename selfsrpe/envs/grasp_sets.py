@@ -43,7 +43,7 @@ Generator (vectorised numpy, some tens of milliseconds per instance for 512 shap
    alignment is the smaller over the two sides of the mean |normal . closing axis|. A parallel
    jaw holds by friction, so a patch sloped beyond the friction cone (35 degrees for the
    simulator's 0.7 x 1.0 friction) squeezes the object out or lets it slide. ``min_antipodal``
-   drops grasps below it (off by default; ``configs/planner_antipodal.yaml`` sets 0.7).
+   drops grasps below it (0.8 by default; ``configs/planner_unfiltered.yaml`` turns it off).
 
 Quality in [0, 1], the mean of: support (points between the pads over the best candidate's),
 centrality (Gaussian in the TCP's distance to the shape's box centre, sigma = a quarter of the
@@ -112,8 +112,12 @@ class GraspSetConfig:
     #: Weight of ``antipodal_alignment`` in the quality, beside support, centrality and the
     #: category's emphasis (weight 1 each); 0 leaves it out.
     antipodal_weight: float = 0.0
-    #: Drop grasps whose ``antipodal_alignment`` is below this; None keeps them all.
-    min_antipodal: float | None = None
+    #: Drop grasps whose ``antipodal_alignment`` is below this (0.8: the mean patch within about
+    #: 37 degrees of square to the pads); None keeps them all. With the world's near-vertical
+    #: approaches (``BestGraspPolicy(vertical_approach=True)``) it raised the oracle's grasp
+    #: success on tuning seeds 201-215 from 66.7 % to 92.3 % on pile and 89.4 % to 96.4 % on
+    #: packed, and it removed more objects, not fewer (docs/grasping.md).
+    min_antipodal: float | None = 0.8
 
     def __post_init__(self) -> None:
         if self.min_antipodal is not None and not 0.0 <= self.min_antipodal <= 1.0:

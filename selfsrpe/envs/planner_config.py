@@ -7,9 +7,10 @@ world's near-vertical approaches (``vertical_approach``, ``vertical_ring``,
 (``max_cloud_checks``). A YAML file gives any subset of these; unknown keys are
 errors that name the file and the key::
 
-    # configs/planner_antipodal.yaml
+    # configs/planner_unfiltered.yaml (the planner before 2026-12-18)
     grasp_set:
-      min_antipodal: 0.7
+      min_antipodal: null
+    vertical_approach: false
 
 ``scripts/grasp_benchmark.py --planner FILE`` runs every estimator with it and records it in
 ``results.json``.
@@ -31,7 +32,7 @@ class PlannerConfig:
 
     grasp_set: GraspSetConfig = GraspSetConfig()
     feasibility: GraspFeasibility = GraspFeasibility()
-    vertical_approach: bool = False
+    vertical_approach: bool = True
     #: With ``vertical_approach``: directions around straight down, and their angle from it (degrees).
     vertical_ring: int = 6
     vertical_ring_angle: float = 25.0

@@ -124,7 +124,7 @@ class BestGraspPolicy:
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
                  max_cloud_checks: int = 200, codec=None, avoid_distance: float = 0.01,
-                 avoid_angle: float = np.deg2rad(15.0), vertical_approach: bool = False, vertical_ring: int = 6,
+                 avoid_angle: float = np.deg2rad(15.0), vertical_approach: bool = True, vertical_ring: int = 6,
                  vertical_ring_angle: float = 25.0):
         self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility, codec,
                                           vertical_approach=vertical_approach, vertical_ring=vertical_ring,

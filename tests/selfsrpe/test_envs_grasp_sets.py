@@ -110,7 +110,7 @@ def test_sparse_shapes_get_grasps_that_clear_the_surface_between_samples():
         return sum(FRANKA_LIKE.points_inside((surface - p[:3, 3]) @ p[:3, :3], w).any()
                    for p, w in zip(grasps.poses, grasps.widths))
 
-    sparse = GraspSetConfig(shape_points=128, collision_points=128, densify_neighbours=0)
+    sparse = GraspSetConfig(shape_points=128, collision_points=128, densify_neighbours=0, min_antipodal=None)
     assert hits(sparse) > 0
     assert hits(dataclasses.replace(sparse, densify_neighbours=4)) < hits(sparse)
 
@@ -122,8 +122,9 @@ def test_extra_directions_add_grasps_along_them():
     def along(grasps):
         return int(np.isclose(grasps.poses[:, :3, 2] @ direction, 1.0, atol=1e-6).sum())
 
-    assert along(make_grasp_set(shape, scale, "can")) == 0
-    assert along(make_grasp_set(shape, scale, "can", extra_directions=direction[None])) > 0
+    unfiltered = GraspSetConfig(min_antipodal=None)
+    assert along(make_grasp_set(shape, scale, "can", config=unfiltered)) == 0
+    assert along(make_grasp_set(shape, scale, "can", config=unfiltered, extra_directions=direction[None])) > 0
 
 
 def test_grasps_far_from_the_centre_are_dropped_on_request():
@@ -172,7 +173,7 @@ def test_sphere_grasps_through_the_centre_are_antipodal_and_off_centre_ones_are_
     ball = rng.normal(size=(3000, 3))
     ball = 0.025 * ball / np.linalg.norm(ball, axis=1, keepdims=True)
     shape, scale = normalised(ball)
-    config = GraspSetConfig(x_offset_step=0.015, max_x_offsets=3)
+    config = GraspSetConfig(x_offset_step=0.015, max_x_offsets=3, min_antipodal=None)
     every = make_grasp_set(shape, scale, "camera", config=config)
     assert len(every) and np.all((every.antipodal >= 0) & (every.antipodal <= 1))
     centre = (shape.max(0) + shape.min(0)) / 2 * scale
@@ -184,6 +185,9 @@ def test_sphere_grasps_through_the_centre_are_antipodal_and_off_centre_ones_are_
     square = make_grasp_set(shape, scale, "camera", config=dataclasses.replace(config, min_antipodal=0.85))
     assert 0 < len(square) == int((every.antipodal >= 0.85).sum())
     assert np.all(square.antipodal >= 0.85)
+    default = make_grasp_set(shape, scale, "camera", config=dataclasses.replace(config, min_antipodal=0.8))
+    assert len(default) == int((every.antipodal >= 0.8).sum()) == len(make_grasp_set(
+        shape, scale, "camera", config=GraspSetConfig(x_offset_step=0.015, max_x_offsets=3)))  # 0.8 by default
     # the ranking term, off by default, reorders without dropping
     weighted = make_grasp_set(shape, scale, "camera", config=dataclasses.replace(config, antipodal_weight=1.0))
     assert len(weighted) == len(every)

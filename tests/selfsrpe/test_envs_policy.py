@@ -174,6 +174,8 @@ def test_world_approach_directions_are_straight_down_and_a_ring_at_the_angle():
 def test_vertical_approach_gives_a_tilted_can_grasps_from_straight_above():
     from scipy.spatial.transform import Rotation
 
+    from selfsrpe.envs.grasp_sets import GraspSetConfig
+
     env = EstimatorWrapper(FakeGraspEnv(ground_truth=True), "oracle", shape_points=512)
     obs, _ = env.reset(seed=0)
     slot = int(np.flatnonzero(obs["valid"])[0])
@@ -184,11 +186,13 @@ def test_vertical_approach_gives_a_tilted_can_grasps_from_straight_above():
     R = obs["estimate"]["rotation"][slot].astype(np.float64)
     obs["estimate"]["rotation"][slot] = (C.T @ tilt @ C @ R).astype(np.float32)
 
+    unfiltered = GraspSetConfig(min_antipodal=None)  # near its top rim, a pinch also meets the top face
+
     def steepest(policy) -> float:
         adapter = policy.adapter
         poses = adapter.world_poses(obs, slot, adapter.grasp_set(obs, slot))
         return float(np.degrees(np.arccos(np.clip(-poses[:, 2, 2], -1, 1))).min())  # approach angle to down
 
-    assert steepest(BestGraspPolicy.from_env(env)) > 10.0
-    assert steepest(BestGraspPolicy.from_env(env, vertical_approach=True)) < 0.05  # float32 rotations
-    assert steepest(BestGraspPolicy.from_env(env, vertical_approach=True, vertical_ring=0)) < 0.05
+    assert steepest(BestGraspPolicy.from_env(env, grasp_config=unfiltered, vertical_approach=False)) > 10.0
+    assert steepest(BestGraspPolicy.from_env(env, grasp_config=unfiltered)) < 0.05  # float32 rotations
+    assert steepest(BestGraspPolicy.from_env(env, grasp_config=unfiltered, vertical_ring=0)) < 0.05

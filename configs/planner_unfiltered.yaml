@@ -1,0 +1,6 @@
+# The grasp planner before 2026-12-18: every grasp kept whatever its antipodal alignment, and only
+# the object frame's 14 fixed approach directions (no world straight-down ring). For comparison
+# with the default planner: docs/grasping.md.
+grasp_set:
+  min_antipodal: null
+vertical_approach: false
