@@ -189,16 +189,19 @@ class GraspActionAdapter:
     # -- grasps of an observation ----------------------------------------------------------------
 
     def grasp_set(self, obs: dict, slot: int) -> GraspSet:
-        """The grasp set (object frame) of slot ``slot``'s estimate in ``obs["estimate"]``."""
+        """The grasp set (object frame) of slot ``slot``'s estimate in ``obs["estimate"]``: only approaches that
+        pass the from-below check (``max_approach_up``) are generated."""
         if not int(np.asarray(obs["valid"])[slot]):
             return GraspSet.empty()
         estimate = obs["estimate"]
         category = CATEGORIES[int(np.asarray(obs["categories"])[slot])]
+        rotation = object_to_world(obs, slot)[:3, :3]
         extra = None
         if self.vertical_approach:  # rows d -> R^T d: the world directions in the object frame
-            extra = self.world_directions @ object_to_world(obs, slot)[:3, :3]
+            extra = self.world_directions @ rotation
         return make_grasp_set(estimate["shape"][slot], float(estimate["scale"][slot]), category, self.gripper,
-                              self.grasp_config, extra_directions=extra)
+                              self.grasp_config, extra_directions=extra, up=rotation[2],  # world z, object frame
+                              max_approach_up=self.feasibility.max_approach_up)
 
     def world_poses(self, obs: dict, slot: int, grasps: GraspSet) -> np.ndarray:
         """(G, 4, 4) grasp -> world poses of ``grasps`` of slot ``slot``."""

@@ -284,13 +284,19 @@ def densify(points: np.ndarray, neighbours: int, max_gap: float) -> np.ndarray:
 
 
 def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: GripperGeometry = FRANKA_LIKE,
-                   config: GraspSetConfig = GraspSetConfig(), extra_directions: np.ndarray | None = None) -> GraspSet:
+                   config: GraspSetConfig = GraspSetConfig(), extra_directions: np.ndarray | None = None,
+                   up: np.ndarray | None = None, max_approach_up: float = 1.0) -> GraspSet:
     """The grasps of one instance from its NOCS shape (N, 3) and scale (m); see the module docstring.
 
     ``extra_directions`` (E, 3), object frame: more approach directions beside the 14 fixed ones,
     each with ``extra_closing_angles`` closing axes (the adapter passes the world's straight-down
-    direction through the estimated pose: an object lying tilted in a pile has no fixed direction
-    near vertical, and tilted approaches slip)."""
+    directions through the estimated pose: an object lying tilted in a pile has few fixed
+    directions near vertical, and tilted approaches slip).
+
+    ``up`` (3,), object frame, with ``max_approach_up``: generate only the approach directions z
+    with z . up <= ``max_approach_up`` (the adapter passes the world's up through the estimated
+    pose and its from-below limit, so no work goes into grasps it would reject). Support is then
+    normalised over the kept directions' candidates."""
     shape = np.asarray(shape, dtype=np.float64).reshape(-1, 3)
     if len(shape) == 0 or not scale > 0:
         return GraspSet.empty()
@@ -302,6 +308,10 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     if extra_directions is not None and len(extra_directions):
         extra = grasp_rotations(np.asarray(extra_directions, np.float64).reshape(-1, 3), config.extra_closing_angles)
         rotations = np.concatenate([rotations, extra])
+    if up is not None:  # only approaches the caller's from-below test would keep
+        rotations = rotations[rotations[:, :, 2] @ np.asarray(up, np.float64) <= max_approach_up]
+        if len(rotations) == 0:
+            return GraspSet.empty()
     # float32 for the (candidates, points) work: millimetre decisions, half the memory traffic
     local = np.einsum("nj,fjk->fnk", points - centre, rotations).astype(np.float32)  # (F, N, 3) about the centre
 

@@ -192,3 +192,19 @@ def test_sphere_grasps_through_the_centre_are_antipodal_and_off_centre_ones_are_
     weighted = make_grasp_set(shape, scale, "camera", config=dataclasses.replace(config, antipodal_weight=1.0))
     assert len(weighted) == len(every)
     assert np.corrcoef(weighted.quality, weighted.antipodal)[0, 1] > np.corrcoef(every.quality, every.antipodal)[0, 1]
+
+
+def test_up_limit_generates_exactly_the_grasps_that_pass_it():
+    """With ``up`` and ``max_approach_up`` the set holds the same poses as the full set's grasps
+    whose approach z . up is within the limit (their quality order may differ: support is
+    normalised over what is generated)."""
+    shape, scale = normalised(cylinder(0.03, 0.12, 1500, np.random.default_rng(3)))
+    up = np.array([0.3, 0.9, 0.1]) / np.linalg.norm([0.3, 0.9, 0.1])
+    every = make_grasp_set(shape, scale, "can")
+    limited = make_grasp_set(shape, scale, "can", up=up, max_approach_up=-0.7)
+    assert 0 < len(limited) < len(every)
+    assert np.all(limited.poses[:, :3, 2] @ up <= -0.7)
+    key = lambda g: sorted(map(tuple, np.round(g.poses.reshape(len(g), -1), 6)))  # noqa: E731
+    kept = every.poses[:, :3, 2] @ up <= -0.7
+    assert key(limited) == sorted(map(tuple, np.round(every.poses[kept].reshape(int(kept.sum()), -1), 6)))
+    assert len(make_grasp_set(shape, scale, "can", up=up, max_approach_up=-1.5)) == 0
