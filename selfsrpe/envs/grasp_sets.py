@@ -13,7 +13,9 @@ axis (pads at y = ±width / 2); x = y × z. A grasp pose is the (4, 4) grasp -> 
 Generator (vectorised numpy, some tens of milliseconds per instance for 512 shape points):
 
 1. Approach directions z: the 6 axis directions and the 8 cube diagonals of the object frame;
-   closing axes y at ``closing_angles`` angles in [0, pi) about each z.
+   closing axes y at ``closing_angles`` angles in [0, pi) about each z; plus the caller's
+   ``extra_directions`` (the adapter's world near-vertical ones) with ``extra_closing_angles``
+   each; and, given ``up``, only those within the caller's ``max_approach_up``.
 2. Lateral offsets of the TCP line along y, ``lateral_step`` apart across the shape, so
    off-centre pinches (a bowl's wall, a mug's rim, a laptop's edge) exist beside centred ones;
    and up to ``max_x_offsets`` offsets along x (across the fingers, ``x_offset_step`` apart), so
