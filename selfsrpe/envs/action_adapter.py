@@ -117,6 +117,11 @@ def action_to_pose(action: np.ndarray) -> tuple[np.ndarray, float]:
     return make_transform(Rotation.from_rotvec(action[3:6]).as_matrix(), action[:3]), float(action[6])
 
 
+#: The default ring of world approach directions around straight down: how many, and their angle
+#: from vertical (degrees). ``BestGraspPolicy`` and ``PlannerConfig`` take their defaults from here.
+VERTICAL_RING, VERTICAL_RING_ANGLE = 6, 25.0
+
+
 def world_approach_directions(ring: int, angle_deg: float) -> np.ndarray:
     """(1 + ring, 3) unit world approach directions: straight down (0, 0, -1), then ``ring``
     directions ``angle_deg`` degrees from it, evenly spaced in azimuth from world +x."""
@@ -161,8 +166,8 @@ class GraspActionAdapter:
 
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
-                 codec=None, vertical_approach: bool = True, vertical_ring: int = 6,
-                 vertical_ring_angle: float = 25.0):
+                 codec=None, vertical_approach: bool = True, vertical_ring: int = VERTICAL_RING,
+                 vertical_ring_angle: float = VERTICAL_RING_ANGLE):
         self.action_space = action_space
         self.vertical_approach = bool(vertical_approach)
         self.world_directions = world_approach_directions(vertical_ring, vertical_ring_angle)

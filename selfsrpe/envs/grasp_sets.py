@@ -249,14 +249,16 @@ def unsigned_normals(points: np.ndarray, neighbours: int) -> np.ndarray:
     return vectors[:, :, 0]  # eigenvalues ascending: the first is the normal
 
 
-def antipodal_alignment(q: np.ndarray, between: np.ndarray, normal_y: np.ndarray, band: float) -> np.ndarray:
+def antipodal_alignment(q: np.ndarray, between: np.ndarray, normal_y: np.ndarray, band: float,
+                        extent: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(C,) in [0, 1]: for grasp-frame shape points q (C, N, 3), ``between`` (C, N) the ones between
     the pads and ``normal_y`` (C, N) the |closing-axis component| of their unit normals, the smaller
     over the two sides of the mean |n_y| of the points within ``band`` (m) of that side's outermost
     point (the patch a closing pad meets first). 1: both patches face the pads squarely, as an
     antipodal grasp needs; low: the pads meet sloped faces and squeeze the object out or slide
-    off it (a wedge, a cylinder pinched off its axis). 0 where a side has no point."""
-    low, high = _extent(q[..., 1], between)
+    off it (a wedge, a cylinder pinched off its axis). 0 where a side has no point. ``extent``: the
+    (C,) lowest and highest y of the points between the pads, when the caller has them already."""
+    low, high = _extent(q[..., 1], between) if extent is None else extent
     sides = []
     for patch in (between & (q[..., 1] >= high[:, None] - band), between & (q[..., 1] <= low[:, None] + band)):
         count = patch.sum(axis=1)
@@ -369,11 +371,12 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     if not keep.any():
         return GraspSet.empty()
     f_idx, tcp, widths, support, contact = f_idx[keep], tcp[keep], widths[keep], support[keep], (high - low)[keep]
+    low, high = low[keep], high[keep]
 
     R = rotations[f_idx]
     normals = unsigned_normals(points, config.normal_neighbours)
     normal_y = np.abs(np.einsum("nj,cj->cn", normals, R[:, :, 1])).astype(np.float32)  # (C, N)
-    antipodal = antipodal_alignment(q[keep], between[keep], normal_y, config.contact_band)
+    antipodal = antipodal_alignment(q[keep], between[keep], normal_y, config.contact_band, (low, high))
     if config.min_antipodal is not None:
         square = antipodal >= config.min_antipodal
         if not square.any():

@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from selfsrpe.envs.action_adapter import GraspFeasibility
+from selfsrpe.envs.action_adapter import VERTICAL_RING, VERTICAL_RING_ANGLE, GraspFeasibility
 from selfsrpe.envs.grasp_sets import GraspSetConfig
 from simgen.config import ConfigError, as_plain_dict, load_dataclass, load_yaml_mapping
 
@@ -34,8 +34,8 @@ class PlannerConfig:
     feasibility: GraspFeasibility = GraspFeasibility()
     vertical_approach: bool = True
     #: With ``vertical_approach``: directions around straight down, and their angle from it (degrees).
-    vertical_ring: int = 6
-    vertical_ring_angle: float = 25.0
+    vertical_ring: int = VERTICAL_RING
+    vertical_ring_angle: float = VERTICAL_RING_ANGLE
     max_cloud_checks: int = 200
 
     def __post_init__(self) -> None:

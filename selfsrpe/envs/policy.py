@@ -30,8 +30,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from gymnasium import spaces
 
-from selfsrpe.envs.action_adapter import (GraspActionAdapter, GraspFeasibility, WorldActionCodec, estimate_clouds,
-                                          scene_cloud)
+from selfsrpe.envs.action_adapter import (VERTICAL_RING, VERTICAL_RING_ANGLE, GraspActionAdapter, GraspFeasibility,
+                                          WorldActionCodec, estimate_clouds, scene_cloud)
 from selfsrpe.envs.grasp_sets import GraspSetConfig
 from selfsrpe.envs.observation_bridge import valid_slots
 from selfsrpe.geometry.transforms import rotation_angle
@@ -124,8 +124,8 @@ class BestGraspPolicy:
     def __init__(self, action_space: spaces.Box, gripper: GripperGeometry = FRANKA_LIKE,
                  grasp_config: GraspSetConfig = GraspSetConfig(), feasibility: GraspFeasibility = GraspFeasibility(),
                  max_cloud_checks: int = 200, codec=None, avoid_distance: float = 0.01,
-                 avoid_angle: float = np.deg2rad(15.0), vertical_approach: bool = True, vertical_ring: int = 6,
-                 vertical_ring_angle: float = 25.0):
+                 avoid_angle: float = np.deg2rad(15.0), vertical_approach: bool = True,
+                 vertical_ring: int = VERTICAL_RING, vertical_ring_angle: float = VERTICAL_RING_ANGLE):
         self.adapter = GraspActionAdapter(action_space, gripper, grasp_config, feasibility, codec,
                                           vertical_approach=vertical_approach, vertical_ring=vertical_ring,
                                           vertical_ring_angle=vertical_ring_angle)
