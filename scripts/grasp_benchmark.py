@@ -14,9 +14,10 @@ the pose-free floor: a top-down grasp at the centroid of the most visible instan
 closing across its narrow horizontal direction (an instance it failed on is not tried again).
 
 Writes ``OUT/results.json`` (per recipe and estimator: ``grasp_success_rate`` = successful
-attempts / attempts, ``declutter_rate`` = objects grasped / objects placed, the counts, per
-category, outcome and fallback counts, timings, and every attempt with the pose error of the
-grasped instance's estimate), ``OUT/results.md`` (tables) and ``OUT/episode_<recipe>_<estimator>.gif``
+attempts / attempts, ``declutter_rate`` = objects grasped / objects placed, the counts, the
+rates' Wilson 95 % intervals (``grasp_success_ci95``, ``declutter_ci95``;
+``selfsrpe.evaluation.rates``), per category, outcome and fallback counts, timings, and every
+attempt with the pose error of the grasped instance's estimate), ``OUT/results.md`` (tables) and ``OUT/episode_<recipe>_<estimator>.gif``
 (round 0 of each, the attempt's frames). Timings are measured on ``--cores`` cores (default 1: the
 process is pinned to one CPU and torch to one thread); ``env_attempt_*`` is the whole env step (the
 attempt, the settling after it and the new observation), and ``env_attempt_motion_*``,
@@ -44,6 +45,7 @@ from tqdm import tqdm
 import simgen.envs  # noqa: F401  (registers the ids)
 from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper, centroid_topdown_action
 from selfsrpe.evaluation.errors import relative_scale_error, rotation_error_deg, translation_error_cm
+from selfsrpe.evaluation.rates import wilson_interval
 
 RECIPE_IDS = {"tabletop": "simgen/TabletopGrasp-v0", "packed": "simgen/PackedGrasp-v0", "pile": "simgen/PileGrasp-v0"}
 FLOOR = "floor"
@@ -174,8 +176,10 @@ def summarise(rounds: list[dict]) -> dict:
     return {
         "rounds": len(rounds), "attempts": len(attempts), "successes": successes,
         "grasp_success_rate": successes / len(attempts) if attempts else None,
+        "grasp_success_ci95": wilson_interval(successes, len(attempts)),
         "objects_placed": sum(placed.values()), "objects_removed": sum(removed.values()),
         "declutter_rate": sum(removed.values()) / sum(placed.values()),
+        "declutter_ci95": wilson_interval(sum(removed.values()), sum(placed.values())),
         "knocked_off": sum(len(a["knocked_off"]) for a in attempts),
         "outcomes": dict(collections.Counter(a["outcome"] for a in attempts)),
         "collisions_with": dict(collections.Counter(a["collided_with"] for a in attempts if a["collided_with"])),
@@ -217,15 +221,24 @@ def write_gif(frames: list[np.ndarray], path: Path, size: int = 320) -> None:
     images[0].save(path, save_all=True, append_images=images[1:], duration=400, loop=0)
 
 
+def percent_with_interval(rate: float | None, interval) -> str:
+    """``rate`` as a percentage with its 95 % interval, e.g. ``78.9 % (57–91)``; "–" without one."""
+    if rate is None:
+        return "–"
+    return f"{100 * rate:.1f} %" + ("" if interval is None else f" ({100 * interval[0]:.0f}–{100 * interval[1]:.0f})")
+
+
 def markdown(results: dict) -> str:
-    lines = ["| recipe | estimator | grasp success | declutter | attempts | rounds | median rot. err. (°) | "
+    lines = ["Rates with their Wilson 95 % intervals (attempts, or objects, taken as independent).", "",
+             "| recipe | estimator | grasp success | declutter | attempts | rounds | median rot. err. (°) | "
              "median trans. err. (cm) |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     for recipe, by_estimator in results["results"].items():
         for name, s in by_estimator.items():
             e = s["median_pose_errors_of_grasped_instances"]
             fmt = lambda v: "–" if v is None else f"{v:.1f}"  # noqa: E731
-            rate = "–" if s["grasp_success_rate"] is None else f"{100 * s['grasp_success_rate']:.1f} %"
-            lines.append(f"| {recipe} | {name} | {rate} | {100 * s['declutter_rate']:.1f} % "
+            rate = percent_with_interval(s["grasp_success_rate"], s.get("grasp_success_ci95"))
+            declutter = percent_with_interval(s["declutter_rate"], s.get("declutter_ci95"))
+            lines.append(f"| {recipe} | {name} | {rate} | {declutter} "
                          f"| {s['attempts']} | {s['rounds']} | {fmt(e['rotation_error_deg'])} | "
                          f"{fmt(e['translation_error_cm'])} |")
     lines += ["", "Per category (grasp success / declutter):", "",

@@ -24,6 +24,11 @@ def test_benchmark_writes_consistent_results(tmp_path):
         assert s["successes"] == sum(a["outcome"] == "success" for a in attempts)
         if s["attempts"]:
             assert s["grasp_success_rate"] == s["successes"] / s["attempts"]
+            low, high = s["grasp_success_ci95"]
+            assert 0 <= low <= s["grasp_success_rate"] <= high <= 1
+        else:
+            assert s["grasp_success_ci95"] is None
+        assert s["declutter_ci95"][0] <= s["declutter_rate"] <= s["declutter_ci95"][1]
         assert s["declutter_rate"] == s["objects_removed"] / s["objects_placed"]
         assert s["objects_removed"] == s["successes"]
         assert sum(c["placed"] for c in s["per_category"].values()) == s["objects_placed"]
