@@ -18,7 +18,10 @@ attempts / attempts, ``declutter_rate`` = objects grasped / objects placed, the 
 rates' Wilson 95 % intervals (``grasp_success_ci95``, ``declutter_ci95``;
 ``selfsrpe.evaluation.rates``), per category, outcome and fallback counts, timings, and every
 attempt with the pose error of the grasped instance's estimate), ``OUT/results.md`` (tables) and ``OUT/episode_<recipe>_<estimator>.gif``
-(round 0 of each, the attempt's frames). Timings are measured on ``--cores`` cores (default 1: the
+(round 0 of each, the attempt's frames). Each round is kept as it finishes in
+``OUT/rounds/<recipe>/<estimator>/round_NNN.json`` with the settings it ran with; ``--resume``
+reuses the kept rounds of a run that stopped (or extends a run to more ``--rounds``: round r's
+seed does not depend on how many there are), and refuses one kept with other settings. Timings are measured on ``--cores`` cores (default 1: the
 process is pinned to one CPU and torch to one thread); ``env_attempt_*`` is the whole env step (the
 attempt, the settling after it and the new observation), and ``env_attempt_motion_*``,
 ``env_settle_*`` and ``env_observe_*`` are its parts. The env is made with ``ground_truth=True``:
@@ -221,6 +224,43 @@ def write_gif(frames: list[np.ndarray], path: Path, size: int = 320) -> None:
     images[0].save(path, save_all=True, append_images=images[1:], duration=400, loop=0)
 
 
+def round_path(out: Path, recipe: str, label: str, round_index: int) -> Path:
+    """Where round ``round_index`` of ``label`` on ``recipe`` is kept (``--resume`` reads it back)."""
+    return out / "rounds" / recipe / label / f"round_{round_index:03d}.json"
+
+
+def round_settings(protocol: dict, recipe: str, name: str, seed: int) -> dict:
+    """What a kept round must share with this run to be reused: its reset seed, the estimator and
+    its settings file, the planner, and the fallback rule."""
+    return {"reset_seed": seed, "estimator": name,
+            "estimator_config": protocol["estimator_configs"].get(f"{recipe}/{name}"),
+            "planner": protocol["planner"], "attempt_fallbacks": protocol["attempt_fallbacks"]}
+
+
+def write_round(path: Path, settings: dict, round_result: dict) -> None:
+    """Keep one finished round (without its frames), written atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"settings": settings, "round": {k: v for k, v in round_result.items() if k != "frames"}},
+                              indent=1))
+    tmp.replace(path)
+
+
+def read_round(path: Path, settings: dict) -> dict | None:
+    """The round kept at ``path``, or None if there is none; a ValueError naming the file and the
+    setting that differs if it was run with other settings (a mixed benchmark would be wrong)."""
+    if not path.is_file():
+        return None
+    kept = json.loads(path.read_text())
+    theirs = json.loads(json.dumps(kept.get("settings", {})))
+    ours = json.loads(json.dumps(settings))
+    differ = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+    if differ:
+        raise ValueError(f"--resume: {path} was run with other settings ({', '.join(differ)} differ); "
+                         "remove it or use another --out")
+    return {**kept["round"], "frames": [], "resumed": True}
+
+
 def percent_with_interval(rate: float | None, interval) -> str:
     """``rate`` as a percentage with its 95 % interval, e.g. ``78.9 % (57–91)``; "–" without one."""
     if rate is None:
@@ -279,6 +319,9 @@ def main(argv=None) -> int:
                         "fields), for every estimator but the floor; e.g. configs/planner_unfiltered.yaml")
     p.add_argument("--attempt-fallbacks", action="store_true",
                    help="when the policy finds no feasible grasp, attempt its fallback instead of ending the round")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the rounds kept in OUT/rounds/ by an earlier run with the same settings (each round "
+                        "is kept as it finishes); a kept round with other settings is an error")
     args = p.parse_args(argv)
     if args.rounds < 1:
         p.error("--rounds must be >= 1")
@@ -314,7 +357,7 @@ def main(argv=None) -> int:
                             "estimators": args.estimator, "cores": len(cpus),
                             "estimator_configs": {f"{r}/{n}": str(c) for (r, n), c in configs.items()},
                             "planner_file": None if args.planner is None else str(args.planner),
-                            "planner": planner.to_dict()},
+                            "planner": planner.to_dict(), "attempt_fallbacks": args.attempt_fallbacks},
                "machine": {"platform": platform.platform(), "processor": platform.processor(),
                            "python": sys.version.split()[0], "torch": torch.__version__}, "results": {}}
     from selfsrpe.envs.estimator_wrapper import resolve_estimator
@@ -329,8 +372,18 @@ def main(argv=None) -> int:
                 rounds = []
                 for r in range(args.rounds):
                     record = r == 0 and not args.no_gif
-                    rounds.append(run_round(RECIPE_IDS[recipe], estimator, name, round_seed(args.seed, recipe, r), record,
-                                            args.attempt_fallbacks, planner))
+                    seed = round_seed(args.seed, recipe, r)
+                    path, settings = round_path(args.out, recipe, label, r), round_settings(
+                        results["protocol"], recipe, name, seed)
+                    try:
+                        kept = read_round(path, settings) if args.resume else None
+                    except ValueError as exc:
+                        p.error(str(exc))
+                    if kept is None:
+                        kept = run_round(RECIPE_IDS[recipe], estimator, name, seed, record, args.attempt_fallbacks,
+                                         planner)
+                        write_round(path, settings, kept)
+                    rounds.append(kept)
                     s = rounds[-1]
                     bar.set_postfix_str(f"{recipe}/{label}: {sum(a['outcome'] == 'success' for a in s['attempts'])}"
                                         f"/{len(s['attempts'])} grasps")
@@ -338,6 +391,7 @@ def main(argv=None) -> int:
                     if record and rounds[-1]["frames"]:
                         write_gif(rounds[-1]["frames"], args.out / f"episode_{recipe}_{label}.gif")
                 results["results"][recipe][label] = summarise(rounds)
+                results["results"][recipe][label]["resumed_rounds"] = sum(bool(r.get("resumed")) for r in rounds)
                 tmp = args.out / "results.json.tmp"  # written after every estimator: nothing lost on a crash
                 tmp.write_text(json.dumps(results, indent=1))
                 tmp.replace(args.out / "results.json")

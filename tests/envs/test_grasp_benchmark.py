@@ -68,3 +68,28 @@ def test_estimator_configs_are_checked_before_any_round(tmp_path):
         run = subprocess.run(base + ["--planner", str(bad)], capture_output=True, text=True, timeout=120)
         assert run.returncode == 2 and message in run.stderr, run.stderr[-1000:]
     assert not (tmp_path / "bench").exists()
+
+
+def test_resume_reuses_kept_rounds_and_refuses_other_settings(tmp_path):
+    out = tmp_path / "bench"
+    base = [sys.executable, str(REPO / "scripts" / "grasp_benchmark.py"), "--estimator", "floor", "--recipe", "tabletop",
+            "--seed", "5", "--out", str(out), "--no-gif"]
+    first = subprocess.run(base + ["--rounds", "1"], capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr[-2000:]
+    kept = out / "rounds" / "tabletop" / "floor" / "round_000.json"
+    before = json.loads(kept.read_text())
+    one = json.loads((out / "results.json").read_text())["results"]["tabletop"]["floor"]
+    assert one["resumed_rounds"] == 0 and before["settings"]["reset_seed"] == one["episodes"][0]["seed"]
+
+    more = subprocess.run(base + ["--rounds", "2", "--resume"], capture_output=True, text=True, timeout=600)
+    assert more.returncode == 0, more.stderr[-2000:]
+    two = json.loads((out / "results.json").read_text())["results"]["tabletop"]["floor"]
+    assert two["rounds"] == 2 and two["resumed_rounds"] == 1
+    assert json.loads(kept.read_text()) == before  # round 0 was read back, not run again
+    assert two["episodes"][0]["attempts"] == one["episodes"][0]["attempts"]
+    assert (out / "rounds" / "tabletop" / "floor" / "round_001.json").is_file()
+
+    # the same files under another fallback rule are refused, naming the file
+    other = subprocess.run(base + ["--rounds", "1", "--resume", "--attempt-fallbacks"], capture_output=True, text=True,
+                           timeout=600)
+    assert other.returncode == 2 and "round_000.json" in other.stderr and "attempt_fallbacks" in other.stderr
