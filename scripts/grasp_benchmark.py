@@ -17,14 +17,18 @@ Writes ``OUT/results.json`` (per recipe and estimator: ``grasp_success_rate`` = 
 attempts / attempts, ``declutter_rate`` = objects grasped / objects placed, the counts, the
 rates' Wilson 95 % intervals (``grasp_success_ci95``, ``declutter_ci95``;
 ``selfsrpe.evaluation.rates``), per category, outcome and fallback counts, timings, and every
-attempt with the pose error of the grasped instance's estimate), ``OUT/results.md`` (tables) and ``OUT/episode_<recipe>_<estimator>.gif``
-(round 0 of each, the attempt's frames). Each round is kept as it finishes in
-``OUT/rounds/<recipe>/<estimator>/round_NNN.json`` with the settings it ran with; ``--resume``
-reuses the kept rounds of a run that stopped (or extends a run to more ``--rounds``: round r's
-seed does not depend on how many there are), and refuses one kept with other settings. Timings are measured on ``--cores`` cores (default 1: the
-process is pinned to one CPU and torch to one thread); ``env_attempt_*`` is the whole env step (the
-attempt, the settling after it and the new observation), and ``env_attempt_motion_*``,
-``env_settle_*`` and ``env_observe_*`` are its parts. The env is made with ``ground_truth=True``:
+attempt with the pose error of the grasped instance's estimate), ``OUT/results.md`` (tables) and
+``OUT/episode_<recipe>_<estimator>.gif`` (round 0 of each, the attempt's frames).
+
+Each round is kept as it finishes in ``OUT/rounds/<recipe>/<estimator>/round_NNN.json`` with the
+settings it ran with; ``--resume`` reuses the kept rounds of a run that stopped (or extends a run
+to more ``--rounds``: round r's seed does not depend on how many there are), and refuses one kept
+with other settings.
+
+Timings are measured on ``--cores`` cores (default 1: the process is pinned to one CPU and torch
+to one thread); ``env_attempt_*`` is the whole env step (the attempt, the settling after it and
+the new observation), and ``env_attempt_motion_*``, ``env_settle_*`` and ``env_observe_*`` are
+its parts. The env is made with ``ground_truth=True``:
 this is evaluation code; only the oracle's estimates and the pose errors read it.
 """
 
@@ -252,8 +256,7 @@ def read_round(path: Path, settings: dict) -> dict | None:
     if not path.is_file():
         return None
     kept = json.loads(path.read_text())
-    theirs = json.loads(json.dumps(kept.get("settings", {})))
-    ours = json.loads(json.dumps(settings))
+    theirs, ours = kept.get("settings", {}), json.loads(json.dumps(settings))  # ours as JSON reads it back
     differ = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
     if differ:
         raise ValueError(f"--resume: {path} was run with other settings ({', '.join(differ)} differ); "
