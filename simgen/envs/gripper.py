@@ -19,6 +19,7 @@ import tempfile
 import numpy as np
 import pybullet
 
+from simgen.config import ConfigError
 from simgen.envs.gripper_geometry import GripperGeometry
 from simgen.transforms import from_pos_quat, to_pos_quat
 
@@ -43,6 +44,15 @@ class GripperDynamics:
     finger_spinning_friction: float = 10.0
     #: Force limit of the constraint that moves the hand, newtons.
     hand_force: float = 300.0
+    #: A contact point counts as a touch when its distance is at most this (metres). PyBullet also
+    #: reports points a few millimetres apart (positive distance, the shapes not touching); an
+    #: approach aborted on those was a near miss. 0.5 mm is about one approach step (0.1 m/s at
+    #: 240 Hz), so a real touch is never missed by more than a step.
+    touch_distance: float = 5e-4
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.touch_distance < 0.01:
+            raise ConfigError(f"dynamics: touch_distance must lie in [0, 0.01) m, got {self.touch_distance}")
 
 
 def gripper_urdf(geometry: GripperGeometry, dynamics: GripperDynamics) -> str:
@@ -212,10 +222,17 @@ class Gripper:
         return float(sum(self.client.getJointState(self.body, j)[0] for j in (self.LEFT, self.RIGHT)))
 
     # -- contacts ---------------------------------------------------------------------------
+    def _touches(self, link: int | None = None) -> list:
+        """The contact points of the hand (or of one of its links) that are touches: at a distance of
+        at most ``GripperDynamics.touch_distance``, with another body."""
+        points = (self.client.getContactPoints(bodyA=self.body) if link is None
+                  else self.client.getContactPoints(bodyA=self.body, linkIndexA=link))
+        return [c for c in points if c[2] != self.body and c[8] <= self.dynamics.touch_distance]
+
     def touching(self, ignore_bodies: frozenset[int] = frozenset()) -> int | None:
-        """The first body (id) the hand is in contact with, other than itself and ``ignore_bodies``; else None."""
-        for c in self.client.getContactPoints(bodyA=self.body):
-            if c[2] != self.body and c[2] not in ignore_bodies:
+        """The first body (id) the hand touches (``_touches``), other than ``ignore_bodies``; else None."""
+        for c in self._touches():
+            if c[2] not in ignore_bodies:
                 return int(c[2])
         return None
 
@@ -225,7 +242,7 @@ class Gripper:
         return self.touching()
 
     def bodies_between_fingers(self) -> set[int]:
-        """Bodies that both fingers touch."""
-        left = {c[2] for c in self.client.getContactPoints(bodyA=self.body, linkIndexA=self.LEFT)}
-        right = {c[2] for c in self.client.getContactPoints(bodyA=self.body, linkIndexA=self.RIGHT)}
-        return (left & right) - {self.body}
+        """Bodies that both fingers touch (``_touches``)."""
+        left = {c[2] for c in self._touches(self.LEFT)}
+        right = {c[2] for c in self._touches(self.RIGHT)}
+        return left & right

@@ -333,3 +333,50 @@ def test_the_close_stops_once_the_pads_stall_on_the_object():
 def test_attempt_config_rejects_a_negative_stall_window():
     with pytest.raises(ConfigError, match="close_stall_window"):
         AttemptConfig(close_stall_window=-1)
+
+
+def test_only_contact_points_within_the_touch_distance_are_touches():
+    """PyBullet also reports points a few millimetres apart; those are near misses, not touches."""
+    from pybullet_utils import bullet_client
+
+    from simgen.envs.gripper import Gripper, GripperDynamics
+    from simgen.envs.gripper_geometry import GripperGeometry
+
+    client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+    try:
+        gripper = Gripper(client, GripperGeometry(), GripperDynamics(),
+                          make_transform(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.5]))
+
+        class Reported:  # the real client, with the contact points PyBullet would report
+            def __init__(self, points):
+                self.points = points
+
+            def __getattr__(self, name):
+                return getattr(client, name)
+
+            def getContactPoints(self, bodyA, linkIndexA=None):  # noqa: N802, N803 (PyBullet's names)
+                return [p for p in self.points if linkIndexA is None or p[3] == linkIndexA]
+
+        def point(body, link, distance):
+            return (0, gripper.body, body, link, -1, (0, 0, 0), (0, 0, 0), (0, 0, 1), distance, 0.0)
+
+        left, right = Gripper.LEFT, Gripper.RIGHT
+        gripper.client = Reported([point(7, -1, 0.003)])
+        assert gripper.touching() is None  # the palm 3 mm from body 7: a near miss
+        gripper.client = Reported([point(7, -1, 0.003), point(8, left, 0.002), point(8, right, 0.0)])
+        assert gripper.touching() == 8  # the right pad touches body 8
+        assert gripper.bodies_between_fingers() == set()  # the left one is 2 mm from it
+        gripper.client = Reported([point(7, -1, 0.003), point(9, -1, -1e-4), point(8, left, -2e-4),
+                                   point(8, right, 4e-4)])
+        assert gripper.touching() == 9
+        assert gripper.touching(frozenset({9})) == 8
+        assert gripper.bodies_between_fingers() == {8}
+    finally:
+        client.disconnect()
+
+
+def test_gripper_dynamics_rejects_a_negative_touch_distance():
+    from simgen.envs.gripper import GripperDynamics
+
+    with pytest.raises(ConfigError, match="touch_distance"):
+        GripperDynamics(touch_distance=-1e-3)
