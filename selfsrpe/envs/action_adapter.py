@@ -8,7 +8,8 @@ rz, width]`` (TCP in the world, m; rotation vector of grasp -> world, rad; openi
 The world grasp is ``camera_to_world @ [R | t] @ grasp_in_object`` with ``R, t`` the rigid part
 of the slot's estimate (``p_cam = R @ p_obj + t``, ``p_obj = scale * p_nocs``) and
 ``grasp_in_object`` from ``selfsrpe.envs.grasp_sets`` (grasp frame: TCP origin, z approach,
-y closing, x = y × z).
+y closing, x = y × z), made from ``grasp_shape``: the estimated shape and the slot's observed
+points within ``GraspSetConfig.observed_max_gap`` of it.
 
 Feasibility against what the camera saw (``GraspFeasibility``), in this order:
 
@@ -31,7 +32,10 @@ instances' estimated shapes, posed in the world (``estimate_clouds``), inside th
 the same approach poses (the depth image shows only their near side).
 
 Ranking: ``quality_weight * grasp quality + estimate_weight * estimate score + topdown_weight *
-max(0, -approach_z_world)`` (a top-down approach has approach_z_world = -1).
+max(0, -approach_z_world) - unseen_weight * unseen fraction`` (a top-down approach has
+approach_z_world = -1; the unseen fraction, ``selfsrpe.envs.unseen_space``, is the share of the
+gripper's sweep through space the camera did not see). ``BestGraspPolicy`` drops grasps whose
+unseen fraction exceeds ``max_unseen_fraction``.
 """
 
 from __future__ import annotations
@@ -40,10 +44,13 @@ import dataclasses
 
 import numpy as np
 from gymnasium import spaces
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, gripper_bounds, make_grasp_set
+from selfsrpe.envs.unseen_space import unseen_fractions
 from simgen import CATEGORIES
+from simgen.config import ConfigError
 from simgen.camera import backproject
 from simgen.envs.gripper_geometry import FRANKA_LIKE, GripperGeometry
 from simgen.transforms import apply, invert, make_transform
@@ -71,6 +78,26 @@ class GraspFeasibility:
     #: hit their hidden parts. At most this many of their points may lie inside the (grown)
     #: boxes; None skips the check.
     shape_collision_tolerance: int | None = 0
+    #: Space the camera did not see (``selfsrpe.envs.unseen_space``): the fraction of the
+    #: gripper's sweep behind an observed surface or outside the image. ``unseen_weight`` times
+    #: it is taken off the ranking score; grasps above ``max_unseen_fraction`` are dropped (None:
+    #: none are); a point counts as unseen ``unseen_depth_margin`` behind the observed depth.
+    unseen_weight: float = 0.0
+    max_unseen_fraction: float | None = None
+    unseen_depth_margin: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.unseen_weight < 0:
+            raise ConfigError(f"unseen_weight: must be >= 0, got {self.unseen_weight}")
+        if self.max_unseen_fraction is not None and not 0.0 <= self.max_unseen_fraction <= 1.0:
+            raise ConfigError(f"max_unseen_fraction: must lie in [0, 1] (or null), "
+                             f"got {self.max_unseen_fraction}")
+        if not self.unseen_depth_margin >= 0:
+            raise ConfigError(f"unseen_depth_margin: must be >= 0, got {self.unseen_depth_margin}")
+
+    @property
+    def uses_unseen_space(self) -> bool:
+        return self.unseen_weight > 0 or self.max_unseen_fraction is not None
 
 
 def scene_cloud(obs: dict, max_points: int = 20000) -> np.ndarray:
@@ -103,6 +130,22 @@ def object_to_world(obs: dict, slot: int) -> np.ndarray:
     object_to_camera = make_transform(np.asarray(estimate["rotation"][slot], np.float64),
                                       np.asarray(estimate["translation"][slot], np.float64))
     return np.asarray(obs["camera_to_world"], np.float64) @ object_to_camera
+
+
+def observed_in_nocs(obs: dict, slot: int, max_points: int) -> np.ndarray:
+    """(M, 3) float64: at most ``max_points`` of slot ``slot``'s observed cloud (camera frame; the
+    zero rows that pad it dropped), at an even stride, in the NOCS frame of its estimate:
+    ``(R^T (p - t)) / scale``."""
+    points = np.asarray(obs["points"][slot], np.float64).reshape(-1, 3)
+    points = points[np.any(points != 0, axis=1)]
+    estimate = obs["estimate"]
+    scale = float(estimate["scale"][slot])
+    if len(points) == 0 or max_points <= 0 or not scale > 0:
+        return np.zeros((0, 3))
+    points = points[(np.arange(min(max_points, len(points))) * len(points)) // min(max_points, len(points))]
+    rotation = np.asarray(estimate["rotation"][slot], np.float64)
+    translation = np.asarray(estimate["translation"][slot], np.float64)
+    return (points - translation) @ rotation / scale
 
 
 def pose_to_action(grasp_to_world: np.ndarray, width: float) -> np.ndarray:
@@ -204,9 +247,25 @@ class GraspActionAdapter:
         extra = None
         if self.vertical_approach:  # rows d -> R^T d: the world directions in the object frame
             extra = self.world_directions @ rotation
-        return make_grasp_set(estimate["shape"][slot], float(estimate["scale"][slot]), category, self.gripper,
+        return make_grasp_set(self.grasp_shape(obs, slot), float(estimate["scale"][slot]), category, self.gripper,
                               self.grasp_config, extra_directions=extra, up=rotation[2],  # world z, object frame
                               max_approach_up=self.feasibility.max_approach_up)
+
+    def grasp_shape(self, obs: dict, slot: int) -> np.ndarray:
+        """(N, 3) float64 NOCS points the grasp set of slot ``slot`` is made from: its estimated
+        shape, joined (``GraspSetConfig.observed_points``) by up to that many of its observed
+        points that lie within ``observed_max_gap`` of the estimated shape (``observed_in_nocs``)."""
+        estimate = obs["estimate"]
+        shape = np.asarray(estimate["shape"][slot], np.float64).reshape(-1, 3)
+        config = self.grasp_config
+        if config.observed_points == 0 or len(shape) == 0:
+            return shape
+        observed = observed_in_nocs(obs, slot, config.observed_points)
+        if len(observed) == 0:
+            return shape
+        scale = float(estimate["scale"][slot])
+        gap = cKDTree(shape * scale).query(observed * scale)[0]
+        return np.concatenate([shape, observed[gap <= config.observed_max_gap]])
 
     def world_poses(self, obs: dict, slot: int, grasps: GraspSet) -> np.ndarray:
         """(G, 4, 4) grasp -> world poses of ``grasps`` of slot ``slot``."""
@@ -226,12 +285,22 @@ class GraspActionAdapter:
         low, high = self.action_space.low, self.action_space.high
         return np.clip(action, low, high).astype(self.action_space.dtype)
 
-    def scores(self, world_poses: np.ndarray, grasps: GraspSet, estimate_score: float) -> np.ndarray:
-        """(G,) ranking scores (module docstring)."""
+    def scores(self, world_poses: np.ndarray, grasps: GraspSet, estimate_score: float,
+               unseen: np.ndarray | None = None) -> np.ndarray:
+        """(G,) ranking scores (module docstring); ``unseen``: (G,) unseen fractions
+        (``unseen_fractions``), None for none."""
         f = self.feasibility
         topdown = np.maximum(0.0, -world_poses[:, 2, 2])
-        return (f.quality_weight * grasps.quality + f.estimate_weight * float(estimate_score)
-                + f.topdown_weight * topdown)
+        score = (f.quality_weight * grasps.quality + f.estimate_weight * float(estimate_score)
+                 + f.topdown_weight * topdown)
+        return score if unseen is None else score - f.unseen_weight * np.asarray(unseen, np.float64)
+
+    def unseen_fractions(self, obs: dict, world_poses: np.ndarray, widths: np.ndarray) -> np.ndarray:
+        """(G,) share of each world grasp's sweep (G, 4, 4) through space the observation's depth
+        image did not see (``selfsrpe.envs.unseen_space.unseen_fractions``)."""
+        f = self.feasibility
+        return unseen_fractions(world_poses, widths, obs["depth"], obs["intrinsics"], obs["camera_to_world"],
+                                self.gripper, f.pregrasp_distance, f.approach_checks, f.unseen_depth_margin)
 
     # -- feasibility -----------------------------------------------------------------------------
 

@@ -169,16 +169,20 @@ class BestGraspPolicy:
         candidates = []  # (score, slot, grasp index, pose, width)
         ids = np.asarray(obs["instance_ids"])
         object_poses = {}
+        uses_unseen, max_unseen = adapter.feasibility.uses_unseen_space, adapter.feasibility.max_unseen_fraction
         for slot in slots:
             grasps = adapter.grasp_set(obs, int(slot))
             if len(grasps) == 0:
                 continue
             object_poses[int(slot)] = grasps.poses
             poses = adapter.world_poses(obs, int(slot), grasps)
-            scores = adapter.scores(poses, grasps, float(obs["estimate"]["score"][slot]))
+            unseen = adapter.unseen_fractions(obs, poses, grasps.widths) if uses_unseen else None
+            scores = adapter.scores(poses, grasps, float(obs["estimate"]["score"][slot]), unseen)
             failed_here = (avoid_on_instance or {}).get(int(ids[slot]), ())
             for g in range(len(grasps)):
                 if self._avoided(poses[g], avoid) or self._avoided(grasps.poses[g], failed_here):
+                    continue
+                if max_unseen is not None and unseen[g] > max_unseen:
                     continue
                 if adapter.cheap_reject(poses[g], float(grasps.widths[g])) is None:
                     candidates.append((float(scores[g]), int(slot), g, poses[g], float(grasps.widths[g])))
