@@ -8,8 +8,9 @@ rz, width]`` (TCP in the world, m; rotation vector of grasp -> world, rad; openi
 The world grasp is ``camera_to_world @ [R | t] @ grasp_in_object`` with ``R, t`` the rigid part
 of the slot's estimate (``p_cam = R @ p_obj + t``, ``p_obj = scale * p_nocs``) and
 ``grasp_in_object`` from ``selfsrpe.envs.grasp_sets`` (grasp frame: TCP origin, z approach,
-y closing, x = y × z), made from ``grasp_shape``: the estimated shape and the slot's observed
-points within ``GraspSetConfig.observed_max_gap`` of it.
+y closing, x = y × z), made from ``grasp_shape``: the estimated shape, joined, when
+``GraspSetConfig.observed_points`` is set, by the slot's observed points within
+``observed_max_gap`` of it.
 
 Feasibility against what the camera saw (``GraspFeasibility``), in this order:
 
@@ -47,7 +48,7 @@ from gymnasium import spaces
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, gripper_bounds, make_grasp_set
+from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, _even_rows, gripper_bounds, make_grasp_set
 from selfsrpe.envs.unseen_space import unseen_fractions
 from simgen import CATEGORIES
 from simgen.config import ConfigError
@@ -142,7 +143,7 @@ def observed_in_nocs(obs: dict, slot: int, max_points: int) -> np.ndarray:
     scale = float(estimate["scale"][slot])
     if len(points) == 0 or max_points <= 0 or not scale > 0:
         return np.zeros((0, 3))
-    points = points[(np.arange(min(max_points, len(points))) * len(points)) // min(max_points, len(points))]
+    points = points[_even_rows(len(points), max_points)]
     rotation = np.asarray(estimate["rotation"][slot], np.float64)
     translation = np.asarray(estimate["translation"][slot], np.float64)
     return (points - translation) @ rotation / scale

@@ -4,10 +4,10 @@ Object frame: the NOCS axes (y up for upright categories) with the NOCS origin, 
 point ``p_obj = scale * p_nocs``, so ``p_cam = rotation @ p_obj + translation`` with the
 estimate's rigid part. The grasps are derived from the shape the estimate carries (the category
 prior for the centroid and ICP baselines, the network's reconstruction, the true shape for the
-oracle), never from a ground-truth mesh read here. ``GraspActionAdapter.grasp_shape`` joins to it
-the instance's observed points that lie near it (``GraspSetConfig.observed_points``): where the
-estimate sits off the surface the camera saw, the opening, the depth and the collision test
-(steps 3-5) then also clear what was seen.
+oracle), never from a ground-truth mesh read here. ``GraspActionAdapter.grasp_shape`` can join to
+it the instance's observed points that lie near it (``GraspSetConfig.observed_points``, off by
+default): the opening, the depth and the collision test (steps 3-5) then also clear what the
+camera saw.
 
 Grasp frame (``simgen.envs.gripper_geometry``): origin at the TCP, midway between the finger
 pads, 1 cm behind the fingertips; z the approach direction (gripper -> object); y the closing
@@ -123,15 +123,18 @@ class GraspSetConfig:
     #: success on tuning seeds 201-215 from 66.7 % to 92.3 % on pile and 89.4 % to 96.4 % on
     #: packed, and it removed more objects, not fewer (docs/grasping.md).
     min_antipodal: float | None = 0.8
-    #: ``GraspActionAdapter.grasp_set`` adds up to this many of the instance's observed points,
-    #: moved into the estimate's NOCS frame, to the estimated shape before generating (0: the
-    #: estimate alone). An estimate that sits a centimetre or two off the surface the camera saw
-    #: would put a finger on that surface; with the observed points in the shape the opening,
-    #: the depth and the collision test also clear what was seen. The network's packed tuning
-    #: rounds (seeds 1 and 2 of the benchmark script, 12 rounds each): 60.0 % (75/125) ->
-    #: 69.9 % (93/133) grasp success, 18 more objects removed; the oracle's (seed 1, 10
-    #: rounds): 95.5 % (63/66) -> 94.4 % (67/71), 4 more removed (docs/grasping.md).
-    observed_points: int = 512
+    #: ``GraspActionAdapter.grasp_shape`` adds up to this many of the instance's observed points,
+    #: moved into the estimate's NOCS frame, to the estimated shape before generating (0, the
+    #: default: the estimate alone). The opening, the depth and the collision test then also clear
+    #: what the camera saw. The recipes' Kinect-like depth noise scatters those points by about a
+    #: centimetre (median) about the surface, so in effect the shape grows where the object was
+    #: seen. It
+    #: helps an estimate that sits off the surface and costs an exact one grasps on tight
+    #: objects. Paired runs on this machine (docs/grasping.md; ``configs/planner_observed.yaml``
+    #: sets 512): the network on packed tuning seeds 1-2, 24 rounds, 60.0 % (75/125) -> 69.9 %
+    #: (93/133) and 18 more objects removed; the oracle on pile, seed 0, 80 rounds, 84.6 %
+    #: (115/136) -> 80.2 % (101/126) and 14 fewer.
+    observed_points: int = 0
     #: Of those, only the points within this distance (m) of the estimated shape join it: the
     #: detector's masks bleed onto the table and the neighbours, and a neighbour's point above
     #: the target would set the grasp's depth.

@@ -79,15 +79,14 @@ def test_observed_points_far_from_the_estimate_are_left_out():
     up_in_camera = invert(obs["camera_to_world"].astype(np.float64))[:3, :3] @ np.array([0.0, 0.0, 1.0])
     bled["points"][0, :20] += (0.05 * up_in_camera).astype(np.float32)
     estimated = obs["estimate"]["shape"][0]
-    shape = GraspActionAdapter.from_env(env).grasp_shape(bled, 0)
+    shape = GraspActionAdapter.from_env(env, grasp_config=GraspSetConfig(observed_points=512)).grasp_shape(bled, 0)
     np.testing.assert_array_equal(shape[:len(estimated)], estimated)
     joined = shape[len(estimated):]
     assert len(joined) == env.unwrapped.n0 - 20
     np.testing.assert_allclose(joined, observed_in_nocs(bled, 0, 10_000)[20:])
-    loose = GraspActionAdapter.from_env(env, grasp_config=dataclasses.replace(GraspSetConfig(), observed_max_gap=1.0))
+    loose = GraspActionAdapter.from_env(env, grasp_config=GraspSetConfig(observed_points=512, observed_max_gap=1.0))
     assert len(loose.grasp_shape(bled, 0)) == len(estimated) + env.unwrapped.n0
-    alone = GraspActionAdapter.from_env(env, grasp_config=GraspSetConfig(observed_points=0))
-    np.testing.assert_array_equal(alone.grasp_shape(bled, 0), estimated)
+    np.testing.assert_array_equal(GraspActionAdapter.from_env(env).grasp_shape(bled, 0), estimated)  # the default
 
 
 def test_grasp_set_config_rejects_bad_observed_settings():
@@ -95,3 +94,13 @@ def test_grasp_set_config_rejects_bad_observed_settings():
         GraspSetConfig(observed_points=-1)
     with pytest.raises(ConfigError, match="observed_max_gap"):
         GraspSetConfig(observed_max_gap=0.0)
+
+
+def test_the_shipped_planner_file_joins_the_observed_points():
+    from pathlib import Path
+
+    from selfsrpe.envs.planner_config import load_planner_config
+
+    planner = load_planner_config(Path(__file__).resolve().parents[2] / "configs" / "planner_observed.yaml")
+    assert planner.grasp_set.observed_points == 512
+    assert dataclasses.replace(planner.grasp_set, observed_points=0) == GraspSetConfig()
