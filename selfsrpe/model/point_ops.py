@@ -53,12 +53,25 @@ def farthest_point_sample(xyz: torch.Tensor, count: int, mask: torch.Tensor | No
 
 def knn(query: torch.Tensor, reference: torch.Tensor, k: int, reference_mask: torch.Tensor | None = None
         ) -> tuple[torch.Tensor, torch.Tensor]:
-    """k nearest reference points of each query point: (B, Q, k) indices and squared distances."""
+    """k nearest reference points of each query point: (B, Q, k) indices and squared distances.
+
+    The order comes from distances computed pair by pair (``torch.cdist`` without the matmul
+    form, no gradient), sorted stably: equal distances go to the lower reference index. Exact
+    ties are common (seed points that collapse onto the same observed point), and the matmul
+    form gives identical reference points distances that differ by round-off depending on their
+    position, which ``torch.topk`` then ordered differently for a rotated or moved input on one
+    machine (the encoder's equivariance tests). The distances returned are the matmul form's
+    (``pairwise_sq_dist``), as before, so gradients are unchanged.
+    """
     d = pairwise_sq_dist(query, reference)
+    with torch.no_grad():
+        exact = torch.cdist(query, reference, compute_mode="donot_use_mm_for_euclid_dist")
+        if reference_mask is not None:
+            exact = exact.masked_fill(~reference_mask[:, None, :], _FAR)
+        idx = torch.sort(exact, dim=-1, stable=True).indices[..., :k]
     if reference_mask is not None:
         d = d.masked_fill(~reference_mask[:, None, :], _FAR)
-    dist, idx = torch.topk(d, k, dim=-1, largest=False)
-    return idx, dist
+    return idx, torch.gather(d, -1, idx)
 
 
 def ball_query(query: torch.Tensor, reference: torch.Tensor, radius: float, k: int,
