@@ -128,9 +128,8 @@ class GraspSetConfig:
     #: default: the estimate alone). The opening, the depth and the collision test then also clear
     #: what the camera saw. The recipes' Kinect-like depth noise scatters those points by about a
     #: centimetre (median) about the surface, so in effect the shape grows where the object was
-    #: seen. It
-    #: helps an estimate that sits off the surface and costs an exact one grasps on tight
-    #: objects. Paired runs on this machine (docs/grasping.md; ``configs/planner_observed.yaml``
+    #: seen. It helps an estimate that sits off the surface and costs an exact one grasps on
+    #: tight objects. Paired runs on this machine (docs/grasping.md; ``configs/planner_observed.yaml``
     #: sets 512): the network on packed tuning seeds 1-2, 24 rounds, 60.0 % (75/125) -> 69.9 %
     #: (93/133) and 18 more objects removed; the oracle on pile, seed 0, 80 rounds, 84.6 %
     #: (115/136) -> 80.2 % (101/126) and 14 fewer.
