@@ -145,13 +145,15 @@ def prepare_dataset(out: Path, recipe: Recipe, seed: int, cache_dir: Path | None
                 "source": np.array(asset.source),
             },
         )
-    todo = [a for a in pool.all_assets() if not cached_collision_path(a, cache_dir).exists()]  # no pool for a full cache
+    detail = recipe.physics.collision_detail
+    todo = [a for a in pool.all_assets() if not cached_collision_path(a, cache_dir, detail).exists()]  # no pool for a full cache
     if workers > 1 and len(todo) > 1:
         with multiprocessing.get_context("spawn").Pool(workers, initializer=_stdout_to_stderr) as p:
-            list(tqdm(p.imap(_collision_task, [(a, cache_dir) for a in todo]), total=len(todo), desc="collision shapes", unit="mesh", leave=False))
+            list(tqdm(p.imap(_collision_task, [(a, cache_dir, detail) for a in todo]), total=len(todo),
+                      desc="collision shapes", unit="mesh", leave=False))
     else:
         for a in tqdm(todo, desc="collision shapes", unit="mesh", leave=False):
-            collision_mesh_path(a, cache_dir)
+            collision_mesh_path(a, cache_dir, detail)
     return pool
 
 
@@ -162,8 +164,8 @@ def _stdout_to_stderr() -> None:
 
 
 def _collision_task(args) -> str:
-    asset, cache_dir = args
-    return str(collision_mesh_path(asset, cache_dir))
+    asset, cache_dir, detail = args
+    return str(collision_mesh_path(asset, cache_dir, detail))
 
 
 # ---- worker side -------------------------------------------------------------------------

@@ -129,7 +129,7 @@ class PhysicsWorld:
         shape = self._shapes.get(asset.asset_id)
         if shape is None:
             s = asset.metric_scale
-            path = collision_mesh_path(asset, self.cache_dir)
+            path = collision_mesh_path(asset, self.cache_dir, self.config.collision_detail)
             shape = self.client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path), meshScale=[s, s, s])
             self._shapes[asset.asset_id] = shape
         return shape

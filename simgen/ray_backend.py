@@ -238,7 +238,7 @@ def ship(recipe: Recipe, pool: AssetPool, seed: int, cache_dir: Path | None, ren
     Returns ``[ref]``, the argument of ``_scene_task``."""
     collision_files = {}
     for asset in pool.all_assets():
-        path = collision_mesh_path(asset, cache_dir)
+        path = collision_mesh_path(asset, cache_dir, recipe.physics.collision_detail)
         collision_files[path.name] = path.read_bytes()
     spec = {"recipe": recipe, "pool": pool, "seed": seed, "renderer": renderer, "collision_files": collision_files}
     return [ray.put(spec)]

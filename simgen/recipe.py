@@ -15,6 +15,7 @@ from typing import Optional
 
 from simgen import CATEGORIES
 from simgen.camera import REAL275_CX, REAL275_CY, REAL275_FX, REAL275_FY
+from simgen.collision import COLLISION_DETAILS
 from simgen.config import ConfigError, check_range, load_dataclass, load_yaml_mapping
 
 PLACEMENT_MODES = ("scatter", "packed", "pile")
@@ -153,6 +154,9 @@ class PhysicsConfig:
     #: Resistance to rolling and spinning (PyBullet units, metres): cans and bottles stop rolling.
     rolling_friction: float = 0.002
     spinning_friction: float = 0.002
+    #: How closely the collision hulls follow the meshes: a key of ``simgen.collision.VHACD_PRESETS``
+    #: (``standard`` or ``fine``).
+    collision_detail: str = "standard"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -315,6 +319,9 @@ def validate_recipe(recipe: Recipe, where: str) -> Recipe:
     if a.user_mug_handle not in USER_MUG_HANDLE_MODES:
         raise ConfigError(f"{where}: assets.user_mug_handle: unknown mode {a.user_mug_handle!r}; "
                           f"accepted: {', '.join(USER_MUG_HANDLE_MODES)}")
+    if recipe.physics.collision_detail not in COLLISION_DETAILS:
+        raise ConfigError(f"{where}: physics.collision_detail: unknown detail {recipe.physics.collision_detail!r}; "
+                          f"accepted: {', '.join(COLLISION_DETAILS)}")
     p = recipe.placement
     if p.mode not in PLACEMENT_MODES:
         raise ConfigError(f"{where}: placement.mode: unknown mode {p.mode!r}; accepted: {', '.join(PLACEMENT_MODES)}")

@@ -56,6 +56,7 @@ from simgen import CATEGORIES
 from simgen.assets.library import build_asset_pool, category_prior
 from simgen.assets.seeds import name_key
 from simgen.camera import Intrinsics, sample_camera_to_world
+from simgen.collision import COLLISION_DETAILS
 from simgen.config import ConfigError, load_dataclass, load_yaml_mapping
 from simgen.envs.color_view import ColorRenderer
 from simgen.envs.grasp_world import AttemptConfig, GraspWorld, OUTCOME_SUCCESS
@@ -101,11 +102,21 @@ class GraspEnvConfig:
     #: the planners put fingers where the camera never looked; at 0.85-1.1 m 11 % do
     #: (docs/grasping.md). The elevation and azimuth stay the recipe's.
     camera_distance: tuple[float, float] | None = (0.85, 1.1)
+    #: Collision detail of the simulated objects (``simgen.collision.VHACD_PRESETS``), in place of
+    #: the recipe's ``physics.collision_detail``; None keeps the recipe's. The recipes' ``standard``
+    #: hulls stick out of the rendered meshes by 4-8 mm (p95) on every concave category but laptops,
+    #: where an estimate that is right about the mesh still meets them; ``fine`` hulls, by 1-3 mm
+    #: (cans 5 mm either way). The first env on a machine computes the fine hulls of its assets
+    #: once (3-18 s each; the 96 assets of the default pool took 7 min on two cores).
+    collision_detail: str | None = "fine"
     attempt: AttemptConfig = AttemptConfig()
     gripper: GripperGeometry = GripperGeometry()
     dynamics: GripperDynamics = GripperDynamics()
 
     def __post_init__(self) -> None:
+        if self.collision_detail is not None and self.collision_detail not in COLLISION_DETAILS:
+            raise ConfigError(f"collision_detail: unknown detail {self.collision_detail!r}; accepted: "
+                              f"{', '.join(COLLISION_DETAILS)} or null")
         if self.camera_distance is not None:
             low, high = self.camera_distance
             if not 0 < low <= high:
@@ -153,12 +164,15 @@ class GraspEnv(gymnasium.Env):
                  ground_truth: bool = False, render_mode: str | None = None, cache_dir: str | Path | None = None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r}: accepted None or {self.metadata['render_modes']}")
-        self.recipe = resolve_recipe(recipe)
         if config is None:
             config = GraspEnvConfig()
         elif not isinstance(config, GraspEnvConfig):
             config = load_grasp_env_config(config)
         self.config = config
+        self.recipe = resolve_recipe(recipe)
+        if config.collision_detail is not None:
+            self.recipe = dataclasses.replace(self.recipe, physics=dataclasses.replace(
+                self.recipe.physics, collision_detail=config.collision_detail))
         self.render_mode = render_mode
         self.ground_truth = bool(ground_truth)
         self.cache_dir = None if cache_dir is None else Path(cache_dir)

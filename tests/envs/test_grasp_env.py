@@ -20,7 +20,9 @@ from simgen.envs.grasp_world import OUTCOMES, AttemptConfig
 from simgen.transforms import make_transform
 from conftest import tiny
 
-SMALL = GraspEnvConfig(max_instances=4)
+#: The recipes' standard hulls: the fine ones (the env's default) take 3-18 s of V-HACD per asset,
+#: and these tests make every category's; ``test_the_env_simulates_fine_hulls_by_default`` covers it.
+SMALL = GraspEnvConfig(max_instances=4, collision_detail="standard")
 OBSERVATION_KEYS = {"depth", "instance_mask", "intrinsics", "camera_to_world", "valid", "instance_ids", "categories",
                     "points", "normals", "visible_pixels"}
 
@@ -380,3 +382,32 @@ def test_gripper_dynamics_rejects_a_negative_touch_distance():
 
     with pytest.raises(ConfigError, match="touch_distance"):
         GripperDynamics(touch_distance=-1e-3)
+
+
+def test_the_env_simulates_fine_hulls_by_default(cache_dir):
+    from simgen.collision import cached_collision_path
+
+    recipe = tiny("tabletop", objects__categories=("bottle",))
+    assert recipe.physics.collision_detail == "standard"
+    env = GraspEnv(recipe, GraspEnvConfig(max_instances=4), cache_dir=cache_dir)
+    assert GraspEnvConfig().collision_detail == "fine" and env.recipe.physics.collision_detail == "fine"
+    env.reset(seed=0)
+    world = env._world
+    assert world.world.config.collision_detail == "fine"
+    assert all(cached_collision_path(o.asset, cache_dir, "fine").exists() for o in world.objects)
+    env.close()
+    kept = GraspEnv(recipe, GraspEnvConfig(max_instances=4, collision_detail=None), cache_dir=cache_dir)
+    assert kept.recipe.physics.collision_detail == "standard"
+    kept.close()
+    with pytest.raises(ConfigError, match="collision_detail: unknown detail 'coarse'"):
+        GraspEnvConfig(collision_detail="coarse")
+
+
+def test_a_recipe_with_an_unknown_collision_detail_is_refused(tmp_path):
+    from simgen.recipe import load_recipe
+
+    path = tmp_path / "bad.yaml"
+    path.write_text((Path(simgen.envs.grasp_env.SCENES_DIR) / "tabletop.yaml").read_text()
+                    + "\nphysics:\n  collision_detail: coarse\n")
+    with pytest.raises(ConfigError, match="physics.collision_detail: unknown detail 'coarse'"):
+        load_recipe(path)
