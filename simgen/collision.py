@@ -28,10 +28,11 @@ CONVEX_VOLUME_RATIO = 0.97
 #:
 #: - ``standard``: what every dataset so far was generated with (the recipes' default).
 #: - ``fine``: ten times the voxels. Its hulls stick out of the mesh by less: sampled hull surface
-#:   outside the mesh, p95, median of 3 concave assets of the grasp env per category (2026-12-18),
-#:   bottle 8.0 -> 0.9 mm, bowl 5.5 -> 2.4, camera 5.8 -> 3.1, laptop 3.8 -> 1.7, mug 4.8 -> 1.8,
-#:   can 4.7 -> 4.8 (its one hull fills the recess of its lid either way). It costs 3-18 s of
-#:   V-HACD per asset (bowls and mugs the most) instead of 0.1-2 s, once per cache. The grasping
+#:   outside the mesh, p95, median over the grasp env's 93 concave assets per category
+#:   (``scripts/hull_fidelity.py``, 2026-12-18), bottle 7.9 -> 1.2 mm, bowl 9.2 -> 2.6, camera
+#:   6.5 -> 3.0, laptop 3.8 -> 1.6, mug 4.8 -> 1.7, can 4.7 -> 4.4 (its one hull fills the recess
+#:   of its lid either way). It costs 3-18 s of V-HACD per asset (bowls and mugs the most)
+#:   instead of 0.1-2 s, once per cache. The grasping
 #:   env uses it (``GraspEnvConfig.collision_detail``): the renderer, the observed clouds and
 #:   every estimate come from the mesh, and a hull 8 mm fatter than it is an obstacle nobody saw.
 VHACD_PRESETS: dict[str, dict] = {

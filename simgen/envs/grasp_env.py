@@ -104,9 +104,9 @@ class GraspEnvConfig:
     camera_distance: tuple[float, float] | None = (0.85, 1.1)
     #: Collision detail of the simulated objects (``simgen.collision.VHACD_PRESETS``), in place of
     #: the recipe's ``physics.collision_detail``; None keeps the recipe's. The recipes' ``standard``
-    #: hulls stick out of the rendered meshes by 4-8 mm (p95) on every concave category but laptops,
+    #: hulls stick out of the rendered meshes by 5-9 mm (p95) on every concave category but laptops,
     #: where an estimate that is right about the mesh still meets them; ``fine`` hulls, by 1-3 mm
-    #: (cans 5 mm either way). The first env on a machine computes the fine hulls of its assets
+    #: (cans 4-5 mm either way). The first env on a machine computes the fine hulls of its assets
     #: once (3-18 s each; the 96 assets of the default pool took 7 min on two cores).
     collision_detail: str | None = "fine"
     attempt: AttemptConfig = AttemptConfig()
