@@ -48,7 +48,7 @@ from gymnasium import spaces
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, _even_rows, gripper_bounds, make_grasp_set
+from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, even_rows, gripper_bounds, make_grasp_set
 from selfsrpe.envs.unseen_space import unseen_fractions
 from simgen import CATEGORIES
 from simgen.config import ConfigError
@@ -106,9 +106,8 @@ def scene_cloud(obs: dict, max_points: int = 20000) -> np.ndarray:
     in raster order, subsampled with an even stride to at most ``max_points`` (no randomness)."""
     depth = np.asarray(obs["depth"], dtype=np.float32)
     rows, cols = np.nonzero(depth > 0)
-    if len(rows) > max_points:
-        pick = (np.arange(max_points) * len(rows)) // max_points
-        rows, cols = rows[pick], cols[pick]
+    pick = even_rows(len(rows), max_points)
+    rows, cols = rows[pick], cols[pick]
     camera_points = backproject(depth, np.asarray(obs["intrinsics"], np.float64), rows, cols).astype(np.float64)
     return apply(np.asarray(obs["camera_to_world"], np.float64), camera_points)
 
@@ -143,7 +142,7 @@ def observed_in_nocs(obs: dict, slot: int, max_points: int) -> np.ndarray:
     scale = float(estimate["scale"][slot])
     if len(points) == 0 or max_points <= 0 or not scale > 0:
         return np.zeros((0, 3))
-    points = points[_even_rows(len(points), max_points)]
+    points = points[even_rows(len(points), max_points)]
     rotation = np.asarray(estimate["rotation"][slot], np.float64)
     translation = np.asarray(estimate["translation"][slot], np.float64)
     return (points - translation) @ rotation / scale

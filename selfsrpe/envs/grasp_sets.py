@@ -288,7 +288,7 @@ def antipodal_alignment(q: np.ndarray, between: np.ndarray, normal_y: np.ndarray
     return np.minimum(*sides)
 
 
-def _even_rows(total: int, count: int) -> np.ndarray:
+def even_rows(total: int, count: int) -> np.ndarray:
     """Indices of min(count, total) of ``total`` rows at an even stride, in order (no randomness)."""
     n = min(count, total)
     return (np.arange(n) * total) // n
@@ -326,7 +326,7 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     shape = np.asarray(shape, dtype=np.float64).reshape(-1, 3)
     if len(shape) == 0 or not scale > 0:
         return GraspSet.empty()
-    stride = _even_rows(len(shape), config.shape_points)
+    stride = even_rows(len(shape), config.shape_points)
     points = shape[stride] * float(scale)
     centre = (points.max(axis=0) + points.min(axis=0)) / 2
     diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
@@ -377,7 +377,7 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     quanta = np.ceil((contact + 2 * config.width_clearance) / config.width_quantum - 1e-9)
     widths = np.minimum(gripper.max_opening, quanta * config.width_quantum)
 
-    dense_stride = _even_rows(len(shape), config.collision_points)
+    dense_stride = even_rows(len(shape), config.collision_points)
     dense = densify(shape[dense_stride] * float(scale), config.densify_neighbours, config.densify_max_gap) - centre
     collides = gripper_collides(q, widths, gripper, config.collision_margin) > 0  # the sparse points first: cheap
     rest = np.flatnonzero(~collides)
