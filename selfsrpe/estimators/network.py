@@ -53,7 +53,8 @@ class NetworkEstimatorConfig:
     moved along the camera ray to centre the depth noise on the posed shape). table_contact:
     overrides ``ModelConfig.table_contact`` (upright boxes stretched down to the table).
     silhouette_width: overrides ``ModelConfig.silhouette_width`` (categories whose width is refit to
-    the observed outline; [] turns it off). fast_steps: overrides ``ModelConfig.fast_steps`` (the DDIM
+    the observed outline; [] turns it off). lid_angle: overrides ``ModelConfig.lid_angle`` (a laptop's
+lid turned about its hinge to the observed cloud). fast_steps: overrides ``ModelConfig.fast_steps`` (the DDIM
     sampler's steps). Null keeps the checkpoint's value. seed: diffusion noise and point subsampling, per view.
     """
 
@@ -69,6 +70,7 @@ class NetworkEstimatorConfig:
     ray_alignment: bool | None = None
     table_contact: bool | None = None
     silhouette_width: tuple[str, ...] | None = None
+    lid_angle: bool | None = None
     fast_steps: int | None = None
     seed: int = 0
 
@@ -130,6 +132,7 @@ class NetworkEstimator(PerViewEstimator):
                         ray_alignment: bool | None = None,
                         table_contact: bool | None = None,
                         silhouette_width: tuple[str, ...] | None = None,
+                        lid_angle: bool | None = None,
                         fast_steps: int | None = None) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
@@ -160,6 +163,8 @@ class NetworkEstimator(PerViewEstimator):
             cfg = dataclasses.replace(cfg, table_contact=bool(table_contact))
         if silhouette_width is not None:
             cfg = dataclasses.replace(cfg, silhouette_width=tuple(silhouette_width))  # validated by ModelConfig
+        if lid_angle is not None:
+            cfg = dataclasses.replace(cfg, lid_angle=bool(lid_angle))
         if fast_steps is not None:
             cfg = dataclasses.replace(cfg, fast_steps=int(fast_steps))  # validated by ModelConfig
         model.config = cfg
@@ -213,7 +218,8 @@ class NetworkEstimator(PerViewEstimator):
                                         scale=s_i, size=size, shape=shape,
                                         score=float(np.exp(-float(rms[i]) / (0.05 * max(s_i, 1e-6)))),
                                         posed_shape=None if result.posed_shape is None else box_shape))
-        return fit_boxes_to_view(out, view, self.model.config.table_contact, self.model.config.silhouette_width)
+        return fit_boxes_to_view(out, view, self.model.config.table_contact, self.model.config.silhouette_width,
+                                 self.model.config.lid_angle)
 
     def _dense_shapes(self, shapes: torch.Tensor, batch_priors: torch.Tensor, priors: dict[str, np.ndarray],
                       categories: list[str]) -> list[np.ndarray]:

@@ -196,6 +196,9 @@ class ModelConfig:
     horizontal NOCS axes rescaled to the observed outline's width across the view, after the
     table contact (``selfsrpe.registration.silhouette_width``; ours). ``NetworkEstimator`` only;
     empty (the default) turns it off.
+    lid_angle: first of these box steps, turn a laptop's lid about its hinge to the observed cloud
+    (``selfsrpe.registration.lid_angle``; ours: the prior has one lid angle, the instances many).
+    ``NetworkEstimator`` only; False (the default) turns it off.
     """
 
     observed_points: int = 256
@@ -215,6 +218,7 @@ class ModelConfig:
     ray_alignment: bool = False
     table_contact: bool = False
     silhouette_width: tuple[str, ...] = ()
+    lid_angle: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "silhouette_width", tuple(str(c) for c in self.silhouette_width))
