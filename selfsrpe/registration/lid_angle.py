@@ -97,9 +97,9 @@ def fit_turn(shape: np.ndarray, canonical: np.ndarray, trim: float, shift_iterat
 
 
 def lid_angle_fits(estimate: InstanceEstimate, points: np.ndarray, angles_deg: np.ndarray, trim: float = 0.9,
-                   shift_iterations: int = 6) -> tuple[np.ndarray, np.ndarray] | None:
-    """((A,) costs, (A, 3) NOCS shifts) of each lid angle (module docstring), or None without a
-    hinge or with fewer than 10 points.
+                   shift_iterations: int = 6) -> tuple[Hinge, np.ndarray, np.ndarray] | None:
+    """(the box shape's hinge, (A,) costs, (A, 3) NOCS shifts) of each lid angle (module docstring),
+    or None without a hinge or with fewer than 10 points.
 
     points: (N, 3) the instance's observed camera-frame cloud, metres.
     """
@@ -110,7 +110,7 @@ def lid_angle_fits(estimate: InstanceEstimate, points: np.ndarray, angles_deg: n
         return None
     canonical = (points - estimate.translation) @ estimate.rotation / max(estimate.scale, 1e-9)
     fits = [fit_turn(turn_lid(shape, hinge, float(a)), canonical, trim, shift_iterations) for a in angles_deg]
-    return np.array([c for c, _ in fits]), np.array([s for _, s in fits])
+    return hinge, np.array([c for c, _ in fits]), np.array([s for _, s in fits])
 
 
 def renormalised(estimate: InstanceEstimate, box_shape: np.ndarray, shape: np.ndarray | None) -> InstanceEstimate:
@@ -142,13 +142,13 @@ def fit_lid_angle(estimate: InstanceEstimate, points: np.ndarray,
     fits = lid_angle_fits(estimate, points, angles, trim, shift_iterations)
     if fits is None:
         return estimate
-    costs, shifts = fits
+    hinge, costs, shifts = fits
     near_best = np.flatnonzero(costs <= costs.min() * (1.0 + tolerance) + 1e-12)
     pick = int(near_best[np.argmin(np.abs(angles[near_best]))])
     if angles[pick] == 0.0:
         return estimate
     box = np.asarray(estimate.box_shape, np.float64)
-    turned_box = turn_lid(box, find_hinge(box), float(angles[pick])) + shifts[pick]
+    turned_box = turn_lid(box, hinge, float(angles[pick])) + shifts[pick]
     turned_shape = None
     if estimate.posed_shape is not None:
         shape = np.asarray(estimate.shape, np.float64)
