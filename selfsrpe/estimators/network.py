@@ -54,8 +54,8 @@ class NetworkEstimatorConfig:
     overrides ``ModelConfig.table_contact`` (upright boxes stretched down to the table).
     silhouette_width: overrides ``ModelConfig.silhouette_width`` (categories whose width is refit to
     the observed outline; [] turns it off). lid_angle: overrides ``ModelConfig.lid_angle`` (a laptop's
-lid turned about its hinge to the observed cloud). fast_steps: overrides ``ModelConfig.fast_steps`` (the DDIM
-    sampler's steps). Null keeps the checkpoint's value. seed: diffusion noise and point subsampling, per view.
+    lid turned about its hinge to the observed cloud). fast_steps: overrides ``ModelConfig.fast_steps``
+    (the DDIM sampler's steps). Null keeps the checkpoint's value. seed: diffusion noise and point subsampling, per view.
     """
 
     sampler: str = "fast"

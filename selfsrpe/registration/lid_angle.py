@@ -120,9 +120,8 @@ def renormalised(estimate: InstanceEstimate, box_shape: np.ndarray, shape: np.nd
     low, high = box_shape.min(0), box_shape.max(0)
     centre, diagonal = (low + high) / 2, max(float(np.linalg.norm(high - low)), 1e-12)
     box = ((box_shape - centre) / diagonal).astype(np.float32)
-    extent = box.max(0) - box.min(0)
     common = dict(translation=estimate.translation + estimate.scale * estimate.rotation @ centre,
-                  scale=estimate.scale * diagonal, size=extent / max(float(np.linalg.norm(extent)), 1e-12))
+                  scale=estimate.scale * diagonal, size=(high - low) / diagonal)
     if estimate.posed_shape is None:
         return dataclasses.replace(estimate, shape=box, **common)
     return dataclasses.replace(estimate, shape=((shape - centre) / diagonal).astype(np.float32), posed_shape=box,
