@@ -12,6 +12,7 @@ Poses are read and written in the *mesh* frame: PyBullet reports a body's centre
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 from pathlib import Path
 
@@ -164,37 +165,80 @@ class PhysicsWorld:
         ``max_steps``, an object left the table, or two bodies interpenetrate by more than
         ``max_penetration`` metres.
         """
-        c, cfg = self.client, self.config
+        cfg = self.config
         bodies = [self.add_body(o.asset, o.nocs_to_world) for o in objects]
         try:
-            calm_steps, step, fell = 0, 0, False
-            check_every = 4
-            while step < cfg.max_steps:
-                for _ in range(check_every):
-                    c.stepSimulation()
-                step += check_every
-                if self._any_fell(bodies):
-                    fell = True  # no need to wait for it to come to rest on nothing
-                    break
-                if self.all_at_rest(bodies):
-                    calm_steps += check_every
-                    if calm_steps >= cfg.settle_window:
-                        break
-                else:
-                    calm_steps = 0
+            step, at_rest, fell = self.step_until_at_rest(bodies, cfg.max_steps)
             poses = [self.mesh_pose(b, o.asset) for b, o in zip(bodies, objects)]
             penetration = self._max_penetration(bodies)
             rejection = None
             if fell or any(self.off_table(o, p) for o, p in zip(objects, poses)):
                 rejection = REJECT_OFF_TABLE
-            elif calm_steps < cfg.settle_window:
+            elif not at_rest:
                 rejection = REJECT_NOT_SETTLED
             elif penetration > cfg.max_penetration:
                 rejection = REJECT_PENETRATION
             return SettleResult(poses, step, rejection, penetration)
         finally:
             for b in bodies:
-                c.removeBody(b)
+                self.client.removeBody(b)
+
+    def step_until_at_rest(self, bodies: list[int], max_steps: int, rest_test: str | None = None,
+                           stop_on_fall: bool = True) -> tuple[int, bool, bool]:
+        """Step the simulation, 4 steps at a time, until ``bodies`` are at rest or ``max_steps``.
+
+        ``rest_test`` (default: the config's) is ``velocity`` — every body below the speed
+        thresholds for ``settle_window`` consecutive steps — or ``pose`` — no body moved, over the
+        last ``settle_window`` steps, more than those speeds times the window's duration
+        (``moved_within``). With ``stop_on_fall`` it stops as soon as a body drops well below the
+        table top (no need to wait for it to come to rest on nothing).
+
+        Returns (steps taken, at rest, a body fell).
+        """
+        cfg, check_every = self.config, 4
+        rest_test = cfg.rest_test if rest_test is None else rest_test
+        if rest_test not in ("velocity", "pose"):
+            raise ValueError(f"rest_test: unknown test {rest_test!r}; accepted: velocity, pose")
+        calm_steps, step = 0, 0
+        history = collections.deque(maxlen=max(cfg.settle_window // check_every, 1) + 1)
+        if rest_test == "pose":
+            history.append(self.body_poses(bodies))
+        while step < max_steps:
+            for _ in range(check_every):
+                self.client.stepSimulation()
+            step += check_every
+            if stop_on_fall and self._any_fell(bodies):
+                return step, False, True
+            if rest_test == "pose":
+                history.append(self.body_poses(bodies))
+                if len(history) == history.maxlen and self.moved_within(
+                        history[0], history[-1], check_every * (len(history) - 1)):
+                    return step, True, False
+            elif self.all_at_rest(bodies):
+                calm_steps += check_every
+                if calm_steps >= cfg.settle_window:
+                    return step, True, False
+            else:
+                calm_steps = 0
+        return step, False, False
+
+    def body_poses(self, bodies: list[int]) -> list[tuple]:
+        """[(position (3,), quaternion xyzw (4,))] of ``bodies``' inertial frames, world frame."""
+        return [self.client.getBasePositionAndOrientation(b) for b in bodies]
+
+    def moved_within(self, before: list[tuple], after: list[tuple], steps: int) -> bool:
+        """True when, from ``before`` to ``after`` (``body_poses``), every body moved at most
+        ``linear_velocity_threshold`` (m/s) and turned at most ``angular_velocity_threshold``
+        (rad/s) times ``steps`` simulation steps' duration."""
+        cfg = self.config
+        duration = steps * cfg.time_step
+        for (p0, q0), (p1, q1) in zip(before, after):
+            if np.linalg.norm(np.subtract(p1, p0)) > cfg.linear_velocity_threshold * duration:
+                return False
+            turned = 2.0 * np.arccos(min(1.0, abs(float(np.dot(q0, q1)))))  # angle between the rotations
+            if turned > cfg.angular_velocity_threshold * duration:
+                return False
+        return True
 
     def all_at_rest(self, bodies: list[int]) -> bool:
         """True when every body is below the recipe's linear and angular speed thresholds."""

@@ -19,6 +19,8 @@ from simgen.collision import COLLISION_DETAILS
 from simgen.config import ConfigError, check_range, load_dataclass, load_yaml_mapping
 
 PLACEMENT_MODES = ("scatter", "packed", "pile")
+#: Tests of "at rest" while settling (``PhysicsConfig.rest_test``).
+REST_TESTS = ("velocity", "pose")
 DEPTH_MODELS = ("clean", "kinect")
 
 
@@ -157,6 +159,13 @@ class PhysicsConfig:
     #: How closely the collision hulls follow the meshes: a key of ``simgen.collision.VHACD_PRESETS``
     #: (``standard`` or ``fine``).
     collision_detail: str = "standard"
+    #: How "at rest" is tested while settling: ``velocity`` reads PyBullet's base velocities
+    #: against the thresholds above; ``pose`` asks that no body moved, over the last
+    #: ``settle_window`` steps, more than those speeds times the window's duration. In piles
+    #: PyBullet keeps reporting up to 5 mm/s for bodies whose poses no longer change, so
+    #: ``velocity`` runs such scenes to ``max_steps`` and rejects them (``docs/grasping.md``).
+    #: The datasets keep ``velocity``; the grasping env settles with ``pose``.
+    rest_test: str = "velocity"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -322,6 +331,9 @@ def validate_recipe(recipe: Recipe, where: str) -> Recipe:
     if recipe.physics.collision_detail not in COLLISION_DETAILS:
         raise ConfigError(f"{where}: physics.collision_detail: unknown detail {recipe.physics.collision_detail!r}; "
                           f"accepted: {', '.join(COLLISION_DETAILS)}")
+    if recipe.physics.rest_test not in REST_TESTS:
+        raise ConfigError(f"{where}: physics.rest_test: unknown test {recipe.physics.rest_test!r}; "
+                          f"accepted: {', '.join(REST_TESTS)}")
     p = recipe.placement
     if p.mode not in PLACEMENT_MODES:
         raise ConfigError(f"{where}: placement.mode: unknown mode {p.mode!r}; accepted: {', '.join(PLACEMENT_MODES)}")

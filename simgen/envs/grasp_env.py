@@ -64,7 +64,7 @@ from simgen.envs.gripper import GripperDynamics
 from simgen.envs.gripper_geometry import GripperGeometry
 from simgen.observations import extract_instances
 from simgen.pipeline import SceneGenerator, symmetry_label
-from simgen.recipe import AssetsConfig, Recipe, load_recipe
+from simgen.recipe import REST_TESTS, AssetsConfig, Recipe, load_recipe
 from simgen.sensors import apply_depth_model, apply_mask_noise
 from simgen.transforms import invert, make_transform
 
@@ -109,6 +109,11 @@ class GraspEnvConfig:
     #: (cans 4-5 mm either way). The first env on a machine computes the fine hulls of its assets
     #: once (3-18 s each; the 96 assets of the default pool took 7 min on two cores).
     collision_detail: str | None = "fine"
+    #: How the scene generator tests "at rest" while settling a new scene (``PhysicsConfig.
+    #: rest_test``), in place of the recipe's; None keeps the recipe's. With ``velocity`` (the
+    #: recipes') 2 of 120 pile resets ran to the recipe's 4800-step cap (4.1 s each), since
+    #: PyBullet reports speeds for resting bodies there, and were drawn again (docs/grasping.md).
+    rest_test: str | None = "pose"
     attempt: AttemptConfig = AttemptConfig()
     gripper: GripperGeometry = GripperGeometry()
     dynamics: GripperDynamics = GripperDynamics()
@@ -117,6 +122,8 @@ class GraspEnvConfig:
         if self.collision_detail is not None and self.collision_detail not in COLLISION_DETAILS:
             raise ConfigError(f"collision_detail: unknown detail {self.collision_detail!r}; accepted: "
                               f"{', '.join(COLLISION_DETAILS)} or null")
+        if self.rest_test is not None and self.rest_test not in REST_TESTS:
+            raise ConfigError(f"rest_test: unknown test {self.rest_test!r}; accepted: {', '.join(REST_TESTS)} or null")
         if self.camera_distance is not None:
             low, high = self.camera_distance
             if not 0 < low <= high:
@@ -170,9 +177,10 @@ class GraspEnv(gymnasium.Env):
             config = load_grasp_env_config(config)
         self.config = config
         self.recipe = resolve_recipe(recipe)
-        if config.collision_detail is not None:
-            self.recipe = dataclasses.replace(self.recipe, physics=dataclasses.replace(
-                self.recipe.physics, collision_detail=config.collision_detail))
+        physics = {k: v for k, v in (("collision_detail", config.collision_detail), ("rest_test", config.rest_test))
+                   if v is not None}
+        if physics:
+            self.recipe = dataclasses.replace(self.recipe, physics=dataclasses.replace(self.recipe.physics, **physics))
         self.render_mode = render_mode
         self.ground_truth = bool(ground_truth)
         self.cache_dir = None if cache_dir is None else Path(cache_dir)

@@ -20,7 +20,6 @@ are removed too and reported. Then the rest settle before the scene is observed 
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import time
 
@@ -147,41 +146,15 @@ class GraspWorld:
         """Step until every object is at rest or ``max_settle_steps``; returns the steps taken.
 
         At rest means no object moved, over the last ``settle_window`` steps, by more than the
-        recipe's speed thresholds times that window's duration (``_moved_within``). This tests
+        recipe's speed thresholds times that window's duration (``PhysicsWorld.moved_within``). This tests
         the poses, not ``getBaseVelocity``: in pile scenes PyBullet kept reporting up to 5 mm/s and
         0.12 rad/s for a resting object whose pose did not change at all in 10 s, so a velocity test
         ran every such settle to the step cap (``docs/grasping.md``).
         """
-        bodies = list(self.bodies.values())
-        window, step = self.world.config.settle_window, 0
-        history = collections.deque(maxlen=max(window // 4, 1) + 1)  # poses every 4 steps
-        history.append(self._body_poses(bodies))
-        while step < self.attempt_config.max_settle_steps:
-            for _ in range(4):
-                self.client.stepSimulation()
-            step += 4
-            history.append(self._body_poses(bodies))
-            if len(history) == history.maxlen and self._moved_within(history[0], history[-1], 4 * (len(history) - 1)):
-                break
+        steps, _, _ = self.world.step_until_at_rest(list(self.bodies.values()), self.attempt_config.max_settle_steps,
+                                                    rest_test="pose", stop_on_fall=False)
         self._sync_poses()
-        return step
-
-    def _body_poses(self, bodies: list[int]) -> list[tuple]:
-        """[(position (3,), quaternion xyzw (4,))] of ``bodies``, world frame."""
-        return [self.client.getBasePositionAndOrientation(b) for b in bodies]
-
-    def _moved_within(self, before: list[tuple], after: list[tuple], steps: int) -> bool:
-        """True when every body moved at most ``linear_velocity_threshold`` (m/s) and turned at most
-        ``angular_velocity_threshold`` (rad/s) times ``steps`` simulation steps' duration."""
-        cfg = self.world.config
-        duration = steps * cfg.time_step
-        for (p0, q0), (p1, q1) in zip(before, after):
-            if np.linalg.norm(np.subtract(p1, p0)) > cfg.linear_velocity_threshold * duration:
-                return False
-            turned = 2.0 * np.arccos(min(1.0, abs(float(np.dot(q0, q1)))))  # angle between the rotations
-            if turned > cfg.angular_velocity_threshold * duration:
-                return False
-        return True
+        return steps
 
     def remove(self, instance_id: int) -> None:
         self.client.removeBody(self.bodies.pop(instance_id))

@@ -193,13 +193,13 @@ def test_settle_stops_when_the_poses_stop_changing(cache_dir):
     body = next(iter(world.bodies.values()))
     pose = world.client.getBasePositionAndOrientation(body)
     # The test reads poses only: a pose that held still is at rest ...
-    assert world._moved_within([pose], [pose], window)
+    assert world.world.moved_within([pose], [pose], window)
     # ... and one that moved or turned more than the thresholds allow over the window is not.
     shifted = (np.add(pose[0], [0.002, 0.0, 0.0]), pose[1])
     turned = (pose[0], pybullet.getQuaternionFromEuler([0.0, 0.0, 0.02]))
     level = (pose[0], [0.0, 0.0, 0.0, 1.0])
-    assert not world._moved_within([pose], [shifted], window)
-    assert not world._moved_within([level], [turned], window)
+    assert not world.world.moved_within([pose], [shifted], window)
+    assert not world.world.moved_within([level], [turned], window)
     # A pushed body settles, but only after it has slid for a while.
     world.client.resetBaseVelocity(body, [0.3, 0.0, 0.0], [0.0, 0.0, 0.0])
     assert window < world.settle() <= world.attempt_config.max_settle_steps
@@ -410,4 +410,25 @@ def test_a_recipe_with_an_unknown_collision_detail_is_refused(tmp_path):
     path.write_text((Path(simgen.envs.grasp_env.SCENES_DIR) / "tabletop.yaml").read_text()
                     + "\nphysics:\n  collision_detail: coarse\n")
     with pytest.raises(ConfigError, match="physics.collision_detail: unknown detail 'coarse'"):
+        load_recipe(path)
+
+
+def test_the_env_settles_new_scenes_with_the_pose_rest_test(tmp_path):
+    from simgen.recipe import load_recipe
+
+    recipe = tiny("pile", objects__categories=("bottle",))
+    assert recipe.physics.rest_test == "velocity"  # the datasets' generator is unchanged
+    env = GraspEnv(recipe, GraspEnvConfig(max_instances=4, collision_detail=None))
+    assert GraspEnvConfig().rest_test == "pose" and env.recipe.physics.rest_test == "pose"
+    assert env._generator.physics.config.rest_test == "pose"
+    env.close()
+    kept = GraspEnv(recipe, GraspEnvConfig(max_instances=4, collision_detail=None, rest_test=None))
+    assert kept.recipe.physics.rest_test == "velocity"
+    kept.close()
+    with pytest.raises(ConfigError, match="rest_test: unknown test 'speed'"):
+        GraspEnvConfig(rest_test="speed")
+    path = tmp_path / "bad.yaml"
+    path.write_text((Path(simgen.envs.grasp_env.SCENES_DIR) / "tabletop.yaml").read_text()
+                    + "\nphysics:\n  rest_test: speed\n")
+    with pytest.raises(ConfigError, match="physics.rest_test: unknown test 'speed'"):
         load_recipe(path)
