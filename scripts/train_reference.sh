@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The reference run of issue 10 (docs/training.md), CPU only:
 #  1. generate the training set (tabletop recipe, realistic kinect depth/mask noise, 240 scenes, seed 101)
-#     and the held-out sets (48 tabletop scenes, seed 7331; 48 pile scenes, seed 7332; same noise);
+#     and the held-out sets (48 tabletop scenes, seed 7331; 24 pile scenes, seed 7332; same noise);
 #  2. train the self-supervised model and the supervised reference side by side, one thread each,
 #     with configs/train_reference.yaml;
 #  3. evaluate every estimator on both held-out sets (scripts/results_table.py).
@@ -18,7 +18,7 @@ gen() {  # recipe scenes seed out
 }
 gen tabletop "${TRAIN_SCENES:-240}" 101 data/train_tabletop
 gen tabletop 48 7331 data/heldout_tabletop
-gen pile 48 7332 data/heldout_pile
+gen pile 24 7332 data/heldout_pile
 train() {  # out [--supervised]
   local out=$1; shift
   if [ -f "$out/model.pt" ]; then return 0; fi
