@@ -54,7 +54,9 @@ class NetworkEstimatorConfig:
     overrides ``ModelConfig.table_contact`` (upright boxes stretched down to the table).
     silhouette_width: overrides ``ModelConfig.silhouette_width`` (categories whose width is refit to
     the observed outline; [] turns it off). lid_angle: overrides ``ModelConfig.lid_angle`` (a laptop's
-    lid turned about its hinge to the observed cloud). fast_steps: overrides ``ModelConfig.fast_steps``
+    lid turned about its hinge to the observed cloud). level_upright_deg: overrides
+    ``ModelConfig.level_upright_deg`` (estimates within that many degrees of upright made exactly
+    upright; 0 turns it off). fast_steps: overrides ``ModelConfig.fast_steps``
     (the DDIM sampler's steps). Null keeps the checkpoint's value. seed: diffusion noise and point subsampling, per view.
     """
 
@@ -71,12 +73,15 @@ class NetworkEstimatorConfig:
     table_contact: bool | None = None
     silhouette_width: tuple[str, ...] | None = None
     lid_angle: bool | None = None
+    level_upright_deg: float | None = None
     fast_steps: int | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.sampler not in ("fast", "full"):
             raise ConfigError(f"sampler: unknown {self.sampler!r}; accepted: fast, full")
+        if self.level_upright_deg is not None and not 0.0 <= self.level_upright_deg < 45.0:
+            raise ConfigError(f"level_upright_deg: must be in [0, 45) degrees (or null), got {self.level_upright_deg}")
         if self.upright_weight is not None and self.upright_weight < 0:
             raise ConfigError(f"upright_weight: must be >= 0 (or null), got {self.upright_weight}")
         if self.shape_weight is not None and not self.shape_weight > 0:
@@ -133,6 +138,7 @@ class NetworkEstimator(PerViewEstimator):
                         table_contact: bool | None = None,
                         silhouette_width: tuple[str, ...] | None = None,
                         lid_angle: bool | None = None,
+                        level_upright_deg: float | None = None,
                         fast_steps: int | None = None) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
@@ -165,6 +171,8 @@ class NetworkEstimator(PerViewEstimator):
             cfg = dataclasses.replace(cfg, silhouette_width=tuple(silhouette_width))  # validated by ModelConfig
         if lid_angle is not None:
             cfg = dataclasses.replace(cfg, lid_angle=bool(lid_angle))
+        if level_upright_deg is not None:
+            cfg = dataclasses.replace(cfg, level_upright_deg=float(level_upright_deg))  # validated by ModelConfig
         if fast_steps is not None:
             cfg = dataclasses.replace(cfg, fast_steps=int(fast_steps))  # validated by ModelConfig
         model.config = cfg
@@ -219,7 +227,7 @@ class NetworkEstimator(PerViewEstimator):
                                         score=float(np.exp(-float(rms[i]) / (0.05 * max(s_i, 1e-6)))),
                                         posed_shape=None if result.posed_shape is None else box_shape))
         return fit_boxes_to_view(out, view, self.model.config.table_contact, self.model.config.silhouette_width,
-                                 self.model.config.lid_angle)
+                                 self.model.config.lid_angle, self.model.config.level_upright_deg)
 
     def _dense_shapes(self, shapes: torch.Tensor, batch_priors: torch.Tensor, priors: dict[str, np.ndarray],
                       categories: list[str]) -> list[np.ndarray]:

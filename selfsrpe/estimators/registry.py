@@ -60,6 +60,7 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
                                                 table_contact=settings.table_contact,
                                                 silhouette_width=settings.silhouette_width,
                                                 lid_angle=settings.lid_angle,
+                                                level_upright_deg=settings.level_upright_deg,
                                                 fast_steps=settings.fast_steps)
     raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
                      "or the folder of a run holding model.pt")

@@ -199,6 +199,10 @@ class ModelConfig:
     lid_angle: first of these box steps, turn a laptop's lid about its hinge to the observed cloud
     (``selfsrpe.registration.lid_angle``; ours: the prior has one lid angle, the instances many).
     ``NetworkEstimator`` only; False (the default) turns it off.
+    level_upright_deg: before all of these, turn each estimate whose NOCS axis nearest to world up
+    is within this many degrees of it so that the axis is exactly vertical
+    (``selfsrpe.registration.level``; ours: the recipes but pile stand objects on the table).
+    ``NetworkEstimator`` only; 0 (the default) turns it off.
     """
 
     observed_points: int = 256
@@ -219,8 +223,11 @@ class ModelConfig:
     table_contact: bool = False
     silhouette_width: tuple[str, ...] = ()
     lid_angle: bool = False
+    level_upright_deg: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.level_upright_deg < 45.0:
+            raise ConfigError(f"level_upright_deg: must be in [0, 45) degrees, got {self.level_upright_deg}")
         object.__setattr__(self, "silhouette_width", tuple(str(c) for c in self.silhouette_width))
         wrong = sorted(set(self.silhouette_width) - Y_SYMMETRIC_CATEGORIES)
         if wrong:

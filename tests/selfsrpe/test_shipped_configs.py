@@ -34,6 +34,11 @@ def test_the_pile_training_differs_from_the_reference_only_where_it_assumes_upri
     assert back == reference
 
 
+def test_the_levelling_config_levels_and_turns_lids():
+    settings = load_network_estimator_config(CONFIGS / "network_level_lid_angle.yaml")
+    assert settings.level_upright_deg == 15.0 and settings.lid_angle is True and settings.upright_weight is None
+
+
 def test_the_lid_angle_configs_turn_it_on():
     assert load_network_estimator_config(CONFIGS / "network_lid_angle.yaml").lid_angle is True
     pile = load_network_estimator_config(CONFIGS / "network_no_upright_lid_angle.yaml")
