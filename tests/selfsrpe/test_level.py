@@ -56,6 +56,13 @@ def test_an_object_lying_on_its_side_is_levelled_about_the_axis_nearest_to_up():
         np.array([0.0, 1.0, 0.0]), np.radians(90.0))  # NOCS x up, 5 degrees off
     levelled = level_upright(estimate_at(lying), CAMERA_TO_WORLD)
     assert abs(world_axis(levelled, 0) @ [0.0, 0.0, 1.0]) == pytest.approx(1.0, abs=1e-9)
+    # an axis pointing down is levelled pointing down, by its tilt alone
+    upside_down = axis_angle_to_matrix(np.array([0.0, 1.0, 0.0]), np.radians(6.0)) @ axis_angle_to_matrix(
+        np.array([1.0, 0.0, 0.0]), np.radians(-90.0))  # NOCS y down, 6 degrees off
+    estimate = estimate_at(upside_down)
+    levelled = level_upright(estimate, CAMERA_TO_WORLD)
+    np.testing.assert_allclose(world_axis(levelled, 1), [0.0, 0.0, -1.0], atol=1e-9)
+    assert angle_deg(levelled.rotation, estimate.rotation) == pytest.approx(6.0, abs=1e-6)
 
 
 def test_estimates_tilted_beyond_the_limit_or_not_at_all_are_left_alone():

@@ -37,6 +37,8 @@ def test_the_pile_training_differs_from_the_reference_only_where_it_assumes_upri
 def test_the_levelling_config_levels_and_turns_lids():
     settings = load_network_estimator_config(CONFIGS / "network_level_lid_angle.yaml")
     assert settings.level_upright_deg == 15.0 and settings.lid_angle is True and settings.upright_weight is None
+    pile = load_network_estimator_config(CONFIGS / "network_no_upright_level_lid_angle.yaml")
+    assert pile.level_upright_deg == 15.0 and pile.lid_angle is True and pile.upright_weight == 0.0
 
 
 def test_the_lid_angle_configs_turn_it_on():
