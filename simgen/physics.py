@@ -22,7 +22,7 @@ from pybullet_utils import bullet_client
 
 from simgen.assets.base import Asset
 from simgen.collision import collision_mesh_path
-from simgen.recipe import PhysicsConfig, TableConfig
+from simgen.recipe import REST_TESTS, PhysicsConfig, TableConfig
 from simgen.stdio import silenced_stdout
 from simgen.scene import SceneObject
 from simgen.transforms import from_pos_quat, invert, make_transform, to_pos_quat
@@ -197,8 +197,8 @@ class PhysicsWorld:
         """
         cfg, check_every = self.config, 4
         rest_test = cfg.rest_test if rest_test is None else rest_test
-        if rest_test not in ("velocity", "pose"):
-            raise ValueError(f"rest_test: unknown test {rest_test!r}; accepted: velocity, pose")
+        if rest_test not in REST_TESTS:
+            raise ValueError(f"rest_test: unknown test {rest_test!r}; accepted: {', '.join(REST_TESTS)}")
         calm_steps, step = 0, 0
         history = collections.deque(maxlen=max(cfg.settle_window // check_every, 1) + 1)
         if rest_test == "pose":
