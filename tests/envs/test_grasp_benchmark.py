@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -49,24 +53,39 @@ def test_benchmark_writes_consistent_results(tmp_path):
     assert results["protocol"]["planner"] == json.loads(json.dumps(PlannerConfig().to_dict()))
 
 
-def test_estimator_configs_are_checked_before_any_round(tmp_path):
-    base = [sys.executable, str(REPO / "scripts" / "grasp_benchmark.py"), "--estimator", "oracle", "icp",
-            "--recipe", "tabletop", "--rounds", "1", "--out", str(tmp_path / "bench")]
+def _benchmark_main():
+    """scripts/grasp_benchmark.py's ``main``, imported in this process (its checks run before it pins CPUs)."""
+    spec = importlib.util.spec_from_file_location("grasp_benchmark_script", REPO / "scripts" / "grasp_benchmark.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
+
+
+def test_estimator_configs_are_checked_before_any_round(tmp_path, capsys, monkeypatch):
+    main = _benchmark_main()
+
+    def past_the_checks(*args):
+        raise AssertionError("the benchmark went past its checks (it pins its CPUs next)")
+
+    monkeypatch.setattr(os, "sched_setaffinity", past_the_checks)
+    base = ["--estimator", "oracle", "icp", "--recipe", "tabletop", "--rounds", "1", "--out", str(tmp_path / "bench")]
     config = REPO / "configs" / "icp_ray_alignment.yaml"
-    for bad, message in ((["pile", "icp", str(config)], "recipe 'pile' is not among --recipe"),
-                         (["tabletop", "oracle", str(config)], "'oracle' is not an --estimator that takes settings"),
-                         (["tabletop", "centroid", str(config)], "'centroid' is not an --estimator"),
-                         (["tabletop", "icp", str(tmp_path / "missing.yaml")], "no such file")):
-        run = subprocess.run(base + ["--config", *bad], capture_output=True, text=True, timeout=120)
-        assert run.returncode == 2 and message in run.stderr, run.stderr[-1000:]
     typo = tmp_path / "planner.yaml"
     typo.write_text("grasp_set: {min_antipodl: 0.7}\n")
     out_of_range = tmp_path / "planner_range.yaml"
     out_of_range.write_text("grasp_set: {min_antipodal: 1.5}\n")
-    for bad, message in ((tmp_path / "missing.yaml", "no such file"), (typo, "unknown key 'min_antipodl'"),
-                         (out_of_range, "min_antipodal: must lie in [0, 1]")):
-        run = subprocess.run(base + ["--planner", str(bad)], capture_output=True, text=True, timeout=120)
-        assert run.returncode == 2 and message in run.stderr, run.stderr[-1000:]
+    cases = [(["--config", "pile", "icp", str(config)], "recipe 'pile' is not among --recipe"),
+             (["--config", "tabletop", "oracle", str(config)], "'oracle' is not an --estimator that takes settings"),
+             (["--config", "tabletop", "centroid", str(config)], "'centroid' is not an --estimator"),
+             (["--config", "tabletop", "icp", str(tmp_path / "missing.yaml")], "no such file"),
+             (["--planner", str(tmp_path / "missing.yaml")], "no such file"),
+             (["--planner", str(typo)], "unknown key 'min_antipodl'"),
+             (["--planner", str(out_of_range)], "min_antipodal: must lie in [0, 1]")]
+    for bad, message in cases:
+        with pytest.raises(SystemExit) as exit_info:
+            main(base + bad)
+        stderr = capsys.readouterr().err
+        assert exit_info.value.code == 2 and message in stderr, (bad, stderr[-1000:])
     assert not (tmp_path / "bench").exists()
 
 

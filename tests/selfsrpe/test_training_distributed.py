@@ -34,13 +34,22 @@ pytestmark = pytest.mark.skipif(not (dist.is_available() and dist.is_gloo_availa
                                 reason="torch.distributed with the gloo backend is not available in this torch build")
 
 
-def _run(args: list[str], timeout: float = 1200) -> None:
+def _run_together(*commands: list[str], timeout: float = 1200) -> None:
+    """Run the commands at the same time (each run reads only its own output folder) and check each."""
     env = {k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_ADDR",
                                                             "MASTER_PORT")}
     env.setdefault("PYOPENGL_PLATFORM", "egl")
     env["OMP_NUM_THREADS"] = "1"
-    result = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
-    assert result.returncode == 0, f"{args} failed ({result.returncode}):\n{result.stdout[-4000:]}\n{result.stderr[-4000:]}"
+    running = [subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               for args in commands]
+    try:
+        outputs = [p.communicate(timeout=timeout) for p in running]
+    finally:
+        for p in running:
+            if p.poll() is None:
+                p.kill()
+    for args, p, (stdout, stderr) in zip(commands, running, outputs):
+        assert p.returncode == 0, f"{args} failed ({p.returncode}):\n{stdout[-4000:]}\n{stderr[-4000:]}"
 
 
 # (observed, rendered) slots per step: 2 + 2 splits evenly; with 3 + 1 rank 1 has no self-render
@@ -49,9 +58,9 @@ def _run(args: list[str], timeout: float = 1200) -> None:
 def test_two_processes_reach_the_weights_of_one(clean_dataset, tmp_path, split):
     single, double = tmp_path / "one", tmp_path / "two"
     slots = [str(n) for n in split]
-    _run([sys.executable, str(HELPER), str(clean_dataset), str(single), *slots])
-    _run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone",
-          str(HELPER), str(clean_dataset), str(double), *slots])
+    _run_together([sys.executable, str(HELPER), str(clean_dataset), str(single), *slots],
+                  [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone",
+                   str(HELPER), str(clean_dataset), str(double), *slots])
     a, extra_a = load_checkpoint(single / "model.pt")
     b, extra_b = load_checkpoint(double / "model.pt")
     assert extra_a["world_size"] == 1 and extra_b["world_size"] == 2
