@@ -32,9 +32,9 @@ Generator (vectorised numpy, some tens of milliseconds per instance for 512 shap
    within the fingers' span, |y| < max_opening / 2). A candidate needs ``min_points`` of them
    and a contact width (their extent along y) in [``min_contact_width``, max_opening -
    ``max_contact_clearance``]. The TCP is then moved to the middle of the contact and the
-   opening set to the contact width plus ``width_clearance`` a side (2 cm: the simulated
-   approach aborts on any touch, the target's included; rounded up to ``width_quantum``, at
-   most max_opening).
+   opening set to the contact width plus ``width_clearance`` a side (3 cm: the simulated
+   approach aborts on any touch, the target's included, and an estimate's surface lies a
+   couple of centimetres off the true one; rounded up to ``width_quantum``, at most max_opening).
 5. Collision: no point of the dense shape inside the palm or finger boxes
    (``GripperGeometry.points_inside``) grown by ``collision_margin`` at that opening. The dense
    shape is every shape point (up to ``collision_points``) plus midpoints to near neighbours
@@ -83,7 +83,13 @@ class GraspSetConfig:
     min_points: int = 4
     min_contact_width: float = 0.005
     max_contact_clearance: float = 0.01
-    width_clearance: float = 0.02
+    #: Clearance a side between the shape's contact and each pad at the opening (m). The network's
+    #: fingers met its targets 1.6-3.7 cm (median 2.4 cm) from its posed shapes; with 0.03 instead
+    #: of 0.02, on the benchmark's seed 0 (docs/grasping.md), approach contacts of the network on
+    #: packed fell from 47 to 35 in 40 rounds (grasp success 61.5 % -> 65.5 %, 16 more objects
+    #: removed), and the oracle removed more objects at the same or a higher success rate (pile,
+    #: 80 rounds: 119 -> 135; packed, 40 rounds: see docs/grasping.md).
+    width_clearance: float = 0.03
     width_quantum: float = 0.005
     shape_points: int = 512
     collision_margin: float = 0.008
