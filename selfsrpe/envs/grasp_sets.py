@@ -87,8 +87,8 @@ class GraspSetConfig:
     #: fingers met its targets 1.6-3.7 cm (median 2.4 cm) from its posed shapes; with 0.03 instead
     #: of 0.02, on the benchmark's seed 0 (docs/grasping.md), approach contacts of the network on
     #: packed fell from 47 to 35 in 40 rounds (grasp success 61.5 % -> 65.5 %, 16 more objects
-    #: removed), and the oracle removed more objects at the same or a higher success rate (pile,
-    #: 80 rounds: 119 -> 135; packed, 40 rounds: see docs/grasping.md).
+    #: removed), and the oracle removed more objects at about the same success rate (packed, 40
+    #: rounds: 191 -> 223 at 96.0 % -> 95.3 %; pile, 80 rounds: 119 -> 135 at 88.8 % both).
     width_clearance: float = 0.03
     width_quantum: float = 0.005
     shape_points: int = 512
