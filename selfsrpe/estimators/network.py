@@ -47,7 +47,9 @@ class NetworkEstimatorConfig:
     the score's ``shape_weight`` (``pose_score.ScoreConfig``). refinement_steps,
     refinement_learning_rate and pose_shape: override the checkpoint's ``ModelConfig.refinement``
     steps and learning rate and ``pose_shape``. refinement_distinct_poses, refinement_yaw_candidates:
-    override where the refinement starts come from (``RefinementConfig``). polish_iterations: overrides
+    override where the refinement starts come from (``RefinementConfig``). refinement_half_turn_restarts:
+    overrides ``RefinementConfig.half_turn_restarts`` (the refined winner refined again from its half
+    turns about its NOCS axes, the best kept). polish_iterations: overrides
     ``ModelConfig.polish_iterations`` (rotation-locked ICP of scale and translation after
     selection; 0 = off). ray_alignment: overrides ``ModelConfig.ray_alignment`` (the translation
     moved along the camera ray to centre the depth noise on the posed shape). table_contact:
@@ -68,6 +70,7 @@ class NetworkEstimatorConfig:
     pose_shape: str | None = None
     refinement_distinct_poses: bool | None = None
     refinement_yaw_candidates: int | None = None
+    refinement_half_turn_restarts: bool | None = None
     polish_iterations: int | None = None
     ray_alignment: bool | None = None
     table_contact: bool | None = None
@@ -134,6 +137,7 @@ class NetworkEstimator(PerViewEstimator):
                         polish_iterations: int | None = None,
                         refinement_distinct_poses: bool | None = None,
                         refinement_yaw_candidates: int | None = None,
+                        refinement_half_turn_restarts: bool | None = None,
                         ray_alignment: bool | None = None,
                         table_contact: bool | None = None,
                         silhouette_width: tuple[str, ...] | None = None,
@@ -163,6 +167,9 @@ class NetworkEstimator(PerViewEstimator):
         if refinement_yaw_candidates is not None:
             cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(
                 cfg.refinement, yaw_candidates=int(refinement_yaw_candidates)))
+        if refinement_half_turn_restarts is not None:
+            cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(
+                cfg.refinement, half_turn_restarts=bool(refinement_half_turn_restarts)))
         if ray_alignment is not None:
             cfg = dataclasses.replace(cfg, ray_alignment=bool(ray_alignment))
         if table_contact is not None:

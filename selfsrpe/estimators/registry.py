@@ -56,6 +56,7 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
                                                 polish_iterations=settings.polish_iterations,
                                                 refinement_distinct_poses=settings.refinement_distinct_poses,
                                                 refinement_yaw_candidates=settings.refinement_yaw_candidates,
+                                                refinement_half_turn_restarts=settings.refinement_half_turn_restarts,
                                                 ray_alignment=settings.ray_alignment,
                                                 table_contact=settings.table_contact,
                                                 silhouette_width=settings.silhouette_width,

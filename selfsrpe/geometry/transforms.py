@@ -62,6 +62,12 @@ def rotation_about_y(angle) -> np.ndarray:
     return out
 
 
+#: (4, 3, 3) the identity and the half turns about x, y and z: the rotations that map an axis-aligned
+#: box onto itself (NOCS frame), so a pose and its flips fit a box-like partial view alike.
+HALF_TURNS = np.stack([np.diag([1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+                       np.diag([-1.0, -1.0, 1.0])])
+
+
 def rotation_angle(R: np.ndarray) -> np.ndarray:
     """Rotation angle in [0, pi] radians of (..., 3, 3) rotation matrices.
 

@@ -33,7 +33,7 @@ from selfsrpe.model.config import ModelConfig
 from selfsrpe.model.denoiser import Denoiser, RefinedDenoiser
 from selfsrpe.model.embedding import masked_max, shared_mlp
 from selfsrpe.model.hypotheses import Selection, pose_shapes, score_pairs, selection_from_scores
-from selfsrpe.model.pose_refinement import refine_poses, refinement_starts
+from selfsrpe.model.pose_refinement import half_turn_restart, refine_poses, refinement_starts
 from selfsrpe.model.pose_score import visible_score
 from selfsrpe.model.point_ops import farthest_point_sample, gather_points
 from selfsrpe.model.pose_heads import PoseHypothesisHead, ScaleHypothesisHead
@@ -249,5 +249,8 @@ class SelfSRPE(nn.Module):
             # refined on every point (the subsets above only rank the 3600 pairs)
             R, t, s, d = refine_poses(pose_shape, R0, t0, s0, batch.points, batch.mask, self.config.score, up,
                                       refinement)
+            if refinement.half_turn_restarts:
+                R, t, s, d = half_turn_restart(pose_shape, R, t, s, batch.points, batch.mask, self.config.score, up,
+                                               refinement)
             selection = dataclasses.replace(selection, rotation=R, translation=t, scale=s, distance=d)
         return Estimate(shape=shapes, selection=selection, posed_shape=pose_shape)

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from simgen.config import ConfigError
-from selfsrpe.geometry.transforms import rotation_about_y, skew_torch
+from selfsrpe.geometry.transforms import HALF_TURNS, rotation_about_y, skew_torch
 from selfsrpe.model.pose_score import ScoreConfig, visible_score
 
 
@@ -31,6 +31,13 @@ class RefinementConfig:
     best pair of each of the ``top_k`` best *rotations*. yaw_candidates n > 1 also tries each start
     turned about its own NOCS y axis by 360°/n steps (the object's centre fixed), scores them all
     with the selection score and keeps the ``top_k`` best as the starts (0 or 1: off).
+
+    half_turn_restarts: after the refinement, refine its winner once more from itself and from its
+    half turns about its own NOCS x, y and z axes (``HALF_TURNS``, the object's centre fixed), the
+    same number of steps, and keep the best of the four (``half_turn_restart``). On pile scenes the
+    network's estimate was the upside-down flip of a bowl or a bottle that the refined truth
+    outscored (``scripts/pose_ambiguity.py``, docs/grasping.md); no start of the pose head led there.
+    Off by default: it doubles the refinement's cost.
     """
 
     steps: int = 0
@@ -39,6 +46,7 @@ class RefinementConfig:
     refine_scale: bool = True
     distinct_poses: bool = False
     yaw_candidates: int = 0
+    half_turn_restarts: bool = False
 
     def __post_init__(self) -> None:
         if self.steps < 0 or self.top_k < 1 or self.learning_rate <= 0 or self.yaw_candidates < 0:
@@ -133,3 +141,15 @@ def refinement_starts(dist: torch.Tensor, pose_idx: torch.Tensor, scale_idx: tor
         keep = score_candidates(R, t, s).topk(min(config.top_k, R.shape[1]), dim=1, largest=False).indices
         R, t, s = R[rows, keep], t[rows, keep], s[rows, keep]
     return R, t, s
+
+
+def half_turn_restart(shapes: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, scale: torch.Tensor,
+                      observed: torch.Tensor, mask: torch.Tensor, score: ScoreConfig, up: torch.Tensor | None,
+                      config: RefinementConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``refine_poses`` from each refined pose (K, 3, 3), (K, 3), (K,) and its three half turns about
+    its own NOCS axes (``R @ H``: the box centre stays); the same returns as ``refine_poses``."""
+    turns = torch.as_tensor(HALF_TURNS, dtype=rotation.dtype)
+    n = len(turns)
+    starts = rotation[:, None] @ turns[None]  # (K, 4, 3, 3)
+    return refine_poses(shapes, starts, translation[:, None].expand(-1, n, -1).contiguous(),
+                        scale[:, None].expand(-1, n).contiguous(), observed, mask, score, up, config)

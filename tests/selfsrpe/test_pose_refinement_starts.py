@@ -72,3 +72,57 @@ def test_yaw_candidates_turn_each_start_about_its_own_y_axis_and_keep_the_best_s
 def test_the_yaw_candidates_config_is_checked():
     with pytest.raises(ConfigError, match="yaw_candidates"):
         RefinementConfig(yaw_candidates=-1)
+
+
+def _asymmetric_shape() -> torch.Tensor:
+    """(M, 3) NOCS points: a box's surface with a bump on its top, so upside down it fits worse."""
+    rng = np.random.default_rng(0)
+    box = rng.uniform(-1, 1, (400, 3)) * [0.2, 0.3, 0.15]
+    face = rng.integers(0, 3, 400)
+    box[np.arange(400), face] = np.sign(rng.uniform(-1, 1, 400)) * np.array([0.2, 0.3, 0.15])[face]
+    bump = rng.normal(size=(100, 3)) * 0.04 + [0.1, 0.34, 0.0]
+    return torch.as_tensor(np.concatenate([box, bump]), dtype=torch.float32)
+
+
+def test_half_turn_restarts_find_the_pose_that_a_flipped_start_cannot_refine_to():
+    from selfsrpe.geometry.transforms import HALF_TURNS, axis_angle_to_matrix
+    from selfsrpe.model.hypotheses import pose_shapes
+    from selfsrpe.model.pose_refinement import half_turn_restart, refine_poses
+    from selfsrpe.model.pose_score import ScoreConfig, visible_mask
+
+    shape = _asymmetric_shape()[None]  # (1, M, 3)
+    R_true = torch.as_tensor(axis_angle_to_matrix(np.array([1.0, 0.3, 0.2]), 0.5), dtype=torch.float32)[None]
+    t_true, s_true = torch.tensor([[0.02, -0.01, 0.8]]), torch.tensor([0.3])
+    posed = pose_shapes(shape, R_true[:, None], t_true[:, None], s_true[:, None])  # (1, 1, M, 3)
+    seen = posed[0, 0][visible_mask(posed, s_true[:, None])[0, 0]][None]
+    mask = torch.ones(seen.shape[:2], dtype=torch.bool)
+    score = ScoreConfig(kind="visible")
+    config = RefinementConfig(steps=30, learning_rate=0.02, half_turn_restarts=True)
+    upside_down = R_true @ torch.as_tensor(HALF_TURNS[1], dtype=torch.float32)  # half a turn about its own x
+    R, t, s, d = refine_poses(shape, upside_down[:, None], t_true[:, None], s_true[:, None], seen, mask, score, None,
+                              config)
+    R2, t2, s2, d2 = half_turn_restart(shape, R, t, s, seen, mask, score, None, config)
+
+    def error_deg(A):
+        cosine = (float(torch.trace(A[0] @ R_true[0].T)) - 1) / 2
+        return float(np.degrees(np.arccos(np.clip(cosine, -1, 1))))
+
+    assert error_deg(R) > 120  # the refinement alone stays near the flip
+    assert error_deg(R2) < 5 and float(d2) < float(d)  # the half turn about x leads back to the truth
+    assert torch.allclose(t2, t_true, atol=0.01)
+
+
+def test_a_half_turn_restart_keeps_a_pose_that_is_already_best():
+    from selfsrpe.model.hypotheses import pose_shapes
+    from selfsrpe.model.pose_refinement import half_turn_restart
+    from selfsrpe.model.pose_score import ScoreConfig, visible_mask
+
+    shape = _asymmetric_shape()[None]
+    R_true = torch.eye(3)[None]
+    t_true, s_true = torch.tensor([[0.0, 0.0, 0.7]]), torch.tensor([0.3])
+    posed = pose_shapes(shape, R_true[:, None], t_true[:, None], s_true[:, None])
+    seen = posed[0, 0][visible_mask(posed, s_true[:, None])[0, 0]][None]
+    mask = torch.ones(seen.shape[:2], dtype=torch.bool)
+    R, t, s, _ = half_turn_restart(shape, R_true, t_true, s_true, seen, mask, ScoreConfig(kind="visible"), None,
+                                   RefinementConfig(steps=10, learning_rate=0.02, half_turn_restarts=True))
+    assert torch.allclose(R, R_true, atol=0.02) and torch.allclose(t, t_true, atol=0.005)

@@ -60,6 +60,10 @@ def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(cle
     starts.write_text("refinement_distinct_poses: false\nrefinement_yaw_candidates: 0\n")
     refinement = make_estimator(str(SHIPPED), config=starts).model.config.refinement
     assert (refinement.distinct_poses, refinement.yaw_candidates) == (False, 0)
+    assert not make_estimator(str(SHIPPED)).model.config.refinement.half_turn_restarts
+    half_turns = tmp_path / "half_turns.yaml"
+    half_turns.write_text("refinement_half_turn_restarts: true\n")
+    assert make_estimator(str(SHIPPED), config=half_turns).model.config.refinement.half_turn_restarts
     with pytest.raises(ConfigError, match="refinement_yaw_candidates"):
         NetworkEstimatorConfig(refinement_yaw_candidates=-2)
     # the shipped model aligns its translations along the rays; a config turns that off
