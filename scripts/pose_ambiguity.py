@@ -8,8 +8,8 @@ network's selection score (``pose_score.visible_score``, the same settings):
 - the estimate;
 - the true pose, refined by the network's test-time refinement from there (the prior is not the
   instance's shape, so the score's optimum near the truth is not exactly the truth);
-- the estimate turned by 180° about each of its NOCS axes, each refined, and the best of those
-  and the estimate (what adding these flips to the refinement's starts would give).
+- the estimate and its half turns about its NOCS axes, each refined, the best kept
+  (``pose_refinement.half_turn_restart``, what ``RefinementConfig.half_turn_restarts`` does).
 
 An estimate more than ``--wrong-deg`` off the truth whose refined truth scores better is a
 search failure (another start would have found a better pose); one whose refined truth scores
@@ -34,14 +34,8 @@ from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-import numpy as np
 import torch
 from tqdm import tqdm
-
-#: 180° about NOCS x, y and z, and the identity: the flips that keep a box a box.
-FLIPS = np.stack([np.diag([1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
-                  np.diag([-1.0, -1.0, 1.0])])
-
 
 def instance_rows(estimator, env, seed: int) -> list[dict]:
     """One dict per observed instance of the env's first observation after ``reset(seed=seed)``."""
@@ -50,7 +44,7 @@ def instance_rows(estimator, env, seed: int) -> list[dict]:
     from selfsrpe.envs.observation_bridge import view_from_observation
     from selfsrpe.evaluation.errors import rotation_error_deg
     from selfsrpe.model.hypotheses import pose_shapes
-    from selfsrpe.model.pose_refinement import refine_poses
+    from selfsrpe.model.pose_refinement import half_turn_restart, refine_poses
     from selfsrpe.model.pose_score import up_in_camera, visible_score
 
     obs, info = env.reset(seed=seed)
@@ -76,10 +70,8 @@ def instance_rows(estimator, env, seed: int) -> list[dict]:
     R_true = torch.as_tensor(truth["rotation"], dtype=R_est.dtype)
     R_ref, _, _, score_true = refined(R_true[:, None], torch.as_tensor(truth["translation"], dtype=R_est.dtype)[:, None],
                                       torch.as_tensor(truth["scale"], dtype=R_est.dtype)[:, None])
-    flips = torch.as_tensor(FLIPS, dtype=R_est.dtype)
-    n = len(flips)
-    R_flip, _, _, score_flip = refined(R_est[:, None] @ flips[None], t_est[:, None].expand(k, n, 3).contiguous(),
-                                       s_est[:, None].expand(k, n).contiguous())
+    R_flip, _, _, score_flip = half_turn_restart(shape, R_est, t_est, s_est, batch.points, batch.mask, config.score,
+                                                 up, config.refinement)
     rows = []
     for i, category in enumerate(categories):
         symmetric = category in Y_SYMMETRIC_CATEGORIES
