@@ -126,3 +126,30 @@ def test_a_half_turn_restart_keeps_a_pose_that_is_already_best():
     R, t, s, _ = half_turn_restart(shape, R_true, t_true, s_true, seen, mask, ScoreConfig(kind="visible"), None,
                                    RefinementConfig(steps=10, learning_rate=0.02, half_turn_restarts=True))
     assert torch.allclose(R, R_true, atol=0.02) and torch.allclose(t, t_true, atol=0.005)
+
+
+@pytest.mark.parametrize("enabled", [False, True])
+def test_the_network_restarts_from_half_turns_only_when_configured(monkeypatch, enabled):
+    import dataclasses
+
+    import selfsrpe.model.network as network_module
+    from model_fixtures import TINY, random_batch
+    from selfsrpe.model.pose_score import ScoreConfig
+
+    calls = []
+    real = network_module.half_turn_restart
+
+    def spy(shapes, rotation, *args):
+        calls.append(rotation.shape)
+        return real(shapes, rotation, *args)
+
+    monkeypatch.setattr(network_module, "half_turn_restart", spy)
+    config = dataclasses.replace(TINY, score=ScoreConfig(kind="visible"),
+                                 refinement=RefinementConfig(steps=2, top_k=2, half_turn_restarts=enabled))
+    torch.manual_seed(0)
+    model = network_module.SelfSRPE(config).eval()
+    batch = random_batch(dtype=torch.float32)
+    with torch.no_grad():
+        estimate = model.estimate(batch, "fast", generator=torch.Generator().manual_seed(1))
+    assert calls == ([(2, 3, 3)] if enabled else [])  # the refined winner of each of the 2 instances
+    assert torch.isfinite(estimate.rotation).all() and torch.isfinite(estimate.translation).all()
