@@ -34,10 +34,11 @@ class RefinementConfig:
 
     half_turn_restarts: after the refinement, refine its winner once more from itself and from its
     half turns about its own NOCS x, y and z axes (``HALF_TURNS``, the object's centre fixed), the
-    same number of steps, and keep the best of the four (``half_turn_restart``). On pile scenes the
-    network's estimate was the upside-down flip of a bowl or a bottle that the refined truth
-    outscored (``scripts/pose_ambiguity.py``, docs/grasping.md); no start of the pose head led there.
-    Off by default: it doubles the refinement's cost.
+    same number of steps, and keep the best of the four (``half_turn_restart``). On 20 pile resets
+    (``scripts/pose_ambiguity.py``, docs/grasping.md) it put 19 of the 70 estimates more than 45°
+    off right (upside-down bowls and bottles the most) and made 10 right ones wrong; in the grasp
+    benchmark it gained nothing (pile, seed 1: 25.6 % against 27.2 %). Off by default: it doubles
+    the refinement's cost.
     """
 
     steps: int = 0
