@@ -7,7 +7,8 @@ For each recipe and each estimator: ``--rounds`` episodes (rounds) of ``simgen/<
 round r reset with the same seed for every estimator (so each estimator clears the same scenes).
 In a round the policy grasps until the table is clear, two attempts in a row fail, the policy finds
 no feasible grasp (VGN: "no grasp detected"), or the step limit (``GraspEnvConfig.max_attempts``). Estimators: ``oracle`` (the true pose and shape: the upper
-bound), ``centroid``, ``icp``, a Self-SRPE checkpoint (``.pt``) — all through
+bound), ``oracle_prior`` (the true pose and scale with the category prior as the shape, as the
+shipped network plans on: the oracle's gap to it is the shape's share of a network's gap), ``centroid``, ``icp``, a Self-SRPE checkpoint (``.pt``) — all through
 ``selfsrpe.envs.EstimatorWrapper`` and ``BestGraspPolicy`` (grasp sets from the estimated pose, size
 and shape, filtered against the observed cloud; a failed grasp is not tried again) — and ``floor``,
 the pose-free floor: a top-down grasp at the centroid of the most visible instance's cloud,
@@ -235,10 +236,11 @@ def round_path(out: Path, recipe: str, label: str, round_index: int) -> Path:
 
 def round_settings(protocol: dict, recipe: str, name: str, seed: int) -> dict:
     """What a kept round must share with this run to be reused: its reset seed, the estimator and
-    its settings file, the planner, and the fallback rule."""
+    its settings file, its planner (``--planner-for``, else ``--planner``), and the fallback rule."""
     return {"reset_seed": seed, "estimator": name,
             "estimator_config": protocol["estimator_configs"].get(f"{recipe}/{name}"),
-            "planner": protocol["planner"], "attempt_fallbacks": protocol["attempt_fallbacks"]}
+            "planner": protocol.get("estimator_planners", {}).get(f"{recipe}/{name}", protocol["planner"]),
+            "attempt_fallbacks": protocol["attempt_fallbacks"]}
 
 
 def write_round(path: Path, settings: dict, round_result: dict) -> None:
@@ -306,7 +308,7 @@ def markdown(results: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--estimator", nargs="+", required=True,
-                   help="oracle, centroid, icp, floor or a Self-SRPE checkpoint (.pt)")
+                   help="oracle, oracle_prior, centroid, icp, floor or a Self-SRPE checkpoint (.pt)")
     p.add_argument("--recipe", nargs="+", default=["packed", "pile"], choices=sorted(RECIPE_IDS))
     p.add_argument("--rounds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
@@ -320,6 +322,10 @@ def main(argv=None) -> int:
     p.add_argument("--planner", type=Path, metavar="YAML",
                    help="grasp planner settings (selfsrpe.envs.planner_config.PlannerConfig; any subset of its "
                         "fields), for every estimator but the floor; e.g. configs/planner_unfiltered.yaml")
+    p.add_argument("--planner-for", nargs=3, action="append", default=[], metavar=("RECIPE", "ESTIMATOR", "YAML"),
+                   help="planner settings of ESTIMATOR (as given to --estimator; not floor) on RECIPE, in place of "
+                        "--planner's; repeatable. Each estimator can then run with the planner that suits it, e.g. "
+                        "packed CKPT configs/planner_observed.yaml")
     p.add_argument("--attempt-fallbacks", action="store_true",
                    help="when the policy finds no feasible grasp, attempt its fallback instead of ending the round")
     p.add_argument("--resume", action="store_true",
@@ -329,13 +335,14 @@ def main(argv=None) -> int:
     if args.rounds < 1:
         p.error("--rounds must be >= 1")
     for name in args.estimator:
-        if name not in ("oracle", "centroid", "icp", FLOOR) and not Path(name).exists():
-            p.error(f"--estimator {name!r}: not oracle, centroid, icp, floor nor an existing checkpoint file")
+        if name not in ("oracle", "oracle_prior", "centroid", "icp", FLOOR) and not Path(name).exists():
+            p.error(f"--estimator {name!r}: not oracle, oracle_prior, centroid, icp, floor nor an existing "
+                    "checkpoint file")
     configs = {}
     for recipe, name, path in args.config:
         if recipe not in args.recipe:
             p.error(f"--config {recipe} {name} {path}: recipe {recipe!r} is not among --recipe {args.recipe}")
-        if name not in args.estimator or name in ("oracle", FLOOR):
+        if name not in args.estimator or name in ("oracle", "oracle_prior", FLOOR):
             p.error(f"--config {recipe} {name} {path}: {name!r} is not an --estimator that takes settings "
                     "(icp or a checkpoint)")
         if not Path(path).is_file():
@@ -350,6 +357,18 @@ def main(argv=None) -> int:
         planner = load_planner_config(args.planner)
     except ConfigError as exc:
         p.error(f"--planner: {exc}")
+    estimator_planners = {}
+    for recipe, name, path in args.planner_for:
+        if recipe not in args.recipe:
+            p.error(f"--planner-for {recipe} {name} {path}: recipe {recipe!r} is not among --recipe {args.recipe}")
+        if name not in args.estimator or name == FLOOR:
+            p.error(f"--planner-for {recipe} {name} {path}: {name!r} is not an --estimator that plans grasps")
+        if not Path(path).is_file():
+            p.error(f"--planner-for {recipe} {name} {path}: no such file")
+        try:
+            estimator_planners[(recipe, name)] = (path, load_planner_config(path))
+        except ConfigError as exc:
+            p.error(f"--planner-for {recipe} {name}: {exc}")
     cpus = sorted(os.sched_getaffinity(0))[: args.cores]
     os.sched_setaffinity(0, cpus)
     import torch
@@ -360,7 +379,12 @@ def main(argv=None) -> int:
                             "estimators": args.estimator, "cores": len(cpus),
                             "estimator_configs": {f"{r}/{n}": str(c) for (r, n), c in configs.items()},
                             "planner_file": None if args.planner is None else str(args.planner),
-                            "planner": planner.to_dict(), "attempt_fallbacks": args.attempt_fallbacks},
+                            "planner": planner.to_dict(),
+                            "estimator_planner_files": {f"{r}/{n}": str(f) for (r, n), (f, _) in
+                                                        estimator_planners.items()},
+                            "estimator_planners": {f"{r}/{n}": c.to_dict() for (r, n), (_, c) in
+                                                   estimator_planners.items()},
+                            "attempt_fallbacks": args.attempt_fallbacks},
                "machine": {"platform": platform.platform(), "processor": platform.processor(),
                            "python": sys.version.split()[0], "torch": torch.__version__}, "results": {}}
     from selfsrpe.envs.estimator_wrapper import resolve_estimator
@@ -384,7 +408,7 @@ def main(argv=None) -> int:
                         p.error(str(exc))
                     if kept is None:
                         kept = run_round(RECIPE_IDS[recipe], estimator, name, seed, record, args.attempt_fallbacks,
-                                         planner)
+                                         estimator_planners.get((recipe, name), (None, planner))[1])
                         write_round(path, settings, kept)
                     rounds.append(kept)
                     s = rounds[-1]
@@ -395,6 +419,8 @@ def main(argv=None) -> int:
                         write_gif(rounds[-1]["frames"], args.out / f"episode_{recipe}_{label}.gif")
                 results["results"][recipe][label] = summarise(rounds)
                 results["results"][recipe][label]["resumed_rounds"] = sum(bool(r.get("resumed")) for r in rounds)
+                planner_file = estimator_planners.get((recipe, name), (args.planner, planner))[0]
+                results["results"][recipe][label]["planner_file"] = None if planner_file is None else str(planner_file)
                 tmp = args.out / "results.json.tmp"  # written after every estimator: nothing lost on a crash
                 tmp.write_text(json.dumps(results, indent=1))
                 tmp.replace(args.out / "results.json")

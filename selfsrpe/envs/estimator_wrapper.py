@@ -93,19 +93,20 @@ def estimates_to_slots(estimates: list[InstanceEstimate], obs: dict, max_instanc
 
 def resolve_estimator(estimator: Any, seed: int | None = None, config: str | Path | None = None):
     """An estimator object from ``estimator``: returned as is when it has ``estimate``; the name
-    ``"oracle"`` gives ``EnvOracleEstimator`` (it reads the env's ground truth, not a dataset);
+    ``"oracle"`` gives ``EnvOracleEstimator`` (it reads the env's ground truth, not a dataset),
+    ``"oracle_prior"`` the same with the category prior as the shape (``shape_source="prior"``);
     any other name or path goes to ``selfsrpe.estimators.registry.make_estimator``."""
     if hasattr(estimator, "estimate"):
         return estimator
     if isinstance(estimator, (str, Path)):
-        if str(estimator) == "oracle":
+        if str(estimator) in ("oracle", "oracle_prior"):
             from selfsrpe.envs.oracle import EnvOracleEstimator
 
-            return EnvOracleEstimator()
+            return EnvOracleEstimator("prior" if str(estimator) == "oracle_prior" else "truth")
         from selfsrpe.estimators.registry import make_estimator
 
         return make_estimator(str(estimator), seed=seed, config=config)
-    raise TypeError(f"estimator {estimator!r}: accepted an object with estimate(scene, priors), 'oracle', "
+    raise TypeError(f"estimator {estimator!r}: accepted an object with estimate(scene, priors), 'oracle', 'oracle_prior', "
                     "'centroid', 'icp' or a Self-SRPE checkpoint path")
 
 

@@ -4,6 +4,11 @@ It reads ``info["ground_truth"]``, which a ``simgen.envs`` env returns only when
 ``ground_truth=True``; ``EstimatorWrapper`` hands it every reset's and step's ``info`` through
 ``update_info`` before asking for estimates. Ground truth is labelled oracle knowledge (DESIGN.md,
 the self-supervision boundary): never train on it.
+
+``shape_source="prior"`` (the benchmark's ``oracle_prior``) keeps the true pose and scale but
+reports the category prior as the shape and its box as the size: what the shipped network plans
+on (it poses the prior), so the gap between ``oracle`` and ``oracle_prior`` is what the shape
+costs a grasp planner, and the gap between ``oracle_prior`` and the network what its pose costs.
 """
 
 from __future__ import annotations
@@ -14,6 +19,10 @@ from selfsrpe.estimators.base import InstanceEstimate
 from simgen.dataset.observation_reader import SceneObservation
 
 
+#: ``EnvOracleEstimator`` shapes: the instance's own points, or its category's prior.
+SHAPE_SOURCES = ("truth", "prior")
+
+
 class MissingGroundTruthError(RuntimeError):
     """The oracle was asked for estimates but the env's info holds no ground truth."""
 
@@ -22,12 +31,16 @@ class EnvOracleEstimator:
     """``estimate(scene, priors)`` from the latest env ``info["ground_truth"]`` (camera frame:
     ``rotation`` (n, 3, 3) NOCS -> camera, ``translation`` (n, 3) m, ``scale`` (n,) m, ``size``
     (n, 3), ``dense_points`` (n, M, 3) NOCS shape, ``instance_ids`` (n,)), matched to the observed
-    instances by id. Score 1."""
+    instances by id. Score 1. With ``shape_source="prior"``, the shape is ``priors[category]``
+    and the size its box extents over their norm (the pose and scale stay the truth's)."""
 
     name = "env-oracle"
     seed = 0
 
-    def __init__(self) -> None:
+    def __init__(self, shape_source: str = "truth") -> None:
+        if shape_source not in SHAPE_SOURCES:
+            raise ValueError(f"EnvOracleEstimator: shape_source {shape_source!r}; accepted: {', '.join(SHAPE_SOURCES)}")
+        self.shape_source = shape_source
         self.info: dict | None = None
 
     def update_info(self, info: dict) -> None:
@@ -53,9 +66,14 @@ class EnvOracleEstimator:
                     raise KeyError(f"EnvOracleEstimator: observed instance {int(iid)} is not in info['ground_truth']"
                                    f"['instance_ids'] = {ids}")
                 j = ids.index(int(iid))
+                shape, size = truth["dense_points"][j], truth["size"][j]
+                if self.shape_source == "prior":
+                    shape = np.asarray(priors[str(category)], dtype=np.float64)
+                    extent = shape.max(axis=0) - shape.min(axis=0)
+                    size = extent / max(float(np.linalg.norm(extent)), 1e-9)
                 estimates.append(InstanceEstimate(
                     instance_id=int(iid), category=str(category), rotation=truth["rotation"][j],
-                    translation=truth["translation"][j], scale=float(truth["scale"][j]), size=truth["size"][j],
-                    shape=truth["dense_points"][j], score=1.0))
+                    translation=truth["translation"][j], scale=float(truth["scale"][j]), size=size,
+                    shape=shape, score=1.0))
             out.append(estimates)
         return out

@@ -17,7 +17,8 @@ REPO = Path(__file__).resolve().parents[2]
 def test_benchmark_writes_consistent_results(tmp_path):
     out = tmp_path / "bench"
     cmd = [sys.executable, str(REPO / "scripts" / "grasp_benchmark.py"), "--estimator", "oracle", "floor",
-           "--recipe", "tabletop", "--rounds", "1", "--seed", "3", "--out", str(out)]
+           "--recipe", "tabletop", "--rounds", "1", "--seed", "3", "--out", str(out),
+           "--planner-for", "tabletop", "oracle", str(REPO / "configs" / "planner_observed.yaml")]
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
@@ -49,8 +50,18 @@ def test_benchmark_writes_consistent_results(tmp_path):
     # the planner's settings are recorded (the defaults here)
     from selfsrpe.envs.planner_config import PlannerConfig
 
+    from selfsrpe.envs.planner_config import load_planner_config
+
     assert results["protocol"]["planner_file"] is None
     assert results["protocol"]["planner"] == json.loads(json.dumps(PlannerConfig().to_dict()))
+    # --planner-for: the oracle's own planner, recorded in the protocol, its results and its kept rounds
+    observed = json.loads(json.dumps(load_planner_config(REPO / "configs" / "planner_observed.yaml").to_dict()))
+    assert observed != results["protocol"]["planner"]
+    assert results["protocol"]["estimator_planners"] == {"tabletop/oracle": observed}
+    assert results["results"]["tabletop"]["oracle"]["planner_file"].endswith("planner_observed.yaml")
+    assert results["results"]["tabletop"]["floor"]["planner_file"] is None
+    kept = json.loads((out / "rounds" / "tabletop" / "oracle" / "round_000.json").read_text())
+    assert kept["settings"]["planner"] == observed
 
 
 def _benchmark_main():
@@ -80,7 +91,11 @@ def test_estimator_configs_are_checked_before_any_round(tmp_path, capsys, monkey
              (["--config", "tabletop", "icp", str(tmp_path / "missing.yaml")], "no such file"),
              (["--planner", str(tmp_path / "missing.yaml")], "no such file"),
              (["--planner", str(typo)], "unknown key 'min_antipodl'"),
-             (["--planner", str(out_of_range)], "min_antipodal: must lie in [0, 1]")]
+             (["--planner", str(out_of_range)], "min_antipodal: must lie in [0, 1]"),
+             (["--planner-for", "pile", "oracle", str(config)], "recipe 'pile' is not among --recipe"),
+             (["--planner-for", "tabletop", "floor", str(config)], "'floor' is not an --estimator that plans"),
+             (["--planner-for", "tabletop", "icp", str(tmp_path / "missing.yaml")], "no such file"),
+             (["--planner-for", "tabletop", "icp", str(typo)], "unknown key 'min_antipodl'")]
     for bad, message in cases:
         with pytest.raises(SystemExit) as exit_info:
             main(base + bad)

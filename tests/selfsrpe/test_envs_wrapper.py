@@ -86,6 +86,28 @@ def test_oracle_reads_ground_truth_and_needs_the_flag():
         EstimatorWrapper(FakeGraspEnv(ground_truth=False), "oracle").reset(seed=2)
 
 
+def test_oracle_prior_keeps_the_true_pose_and_reports_the_category_prior():
+    fake = FakeGraspEnv(ground_truth=True)
+    # priors unlike the instances (the fake env's instances are its priors)
+    fake.priors = {c: (p * np.array([1.0, 0.5, 0.8], np.float32)) for c, p in fake.priors.items()}
+    env = EstimatorWrapper(fake, "oracle_prior", shape_points=128)
+    assert env.estimator.shape_source == "prior"
+    obs, info = env.reset(seed=2)
+    truth, priors = info["ground_truth"], env.unwrapped.priors
+    n = len(truth["instance_ids"])
+    np.testing.assert_allclose(obs["estimate"]["rotation"][:n], truth["rotation"], atol=1e-6)
+    np.testing.assert_allclose(obs["estimate"]["scale"][:n], truth["scale"], atol=1e-6)
+    for k in range(n):
+        category = str(env.last_estimates[k].category)
+        prior = np.asarray(priors[category])
+        np.testing.assert_allclose(obs["estimate"]["shape"][k], resample_shape(prior, 128), atol=1e-6)
+        extent = prior.max(0) - prior.min(0)
+        np.testing.assert_allclose(obs["estimate"]["size"][k], extent / np.linalg.norm(extent), atol=1e-6)
+    assert not np.allclose(obs["estimate"]["shape"][0], resample_shape(truth["dense_points"][0], 128))
+    with pytest.raises(ValueError, match="shape_source 'mesh'"):
+        EnvOracleEstimator("mesh")
+
+
 def test_resample_shape_is_fixed_size_and_deterministic():
     shape = np.arange(30, dtype=np.float32).reshape(10, 3)
     np.testing.assert_array_equal(resample_shape(shape, 5), shape[[0, 2, 4, 6, 8]])
