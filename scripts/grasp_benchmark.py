@@ -8,7 +8,8 @@ round r reset with the same seed for every estimator (so each estimator clears t
 In a round the policy grasps until the table is clear, two attempts in a row fail, the policy finds
 no feasible grasp (VGN: "no grasp detected"), or the step limit (``GraspEnvConfig.max_attempts``). Estimators: ``oracle`` (the true pose and shape: the upper
 bound), ``oracle_prior`` (the true pose and scale with the category prior as the shape, as the
-shipped network plans on: the oracle's gap to it is the shape's share of a network's gap), ``centroid``, ``icp``, a Self-SRPE checkpoint (``.pt``) — all through
+shipped network plans on: the oracle's gap to it is the shape's share of a network's gap),
+``oracle_prior_box`` (that prior stretched to the true box), ``centroid``, ``icp``, a Self-SRPE checkpoint (``.pt``) — all through
 ``selfsrpe.envs.EstimatorWrapper`` and ``BestGraspPolicy`` (grasp sets from the estimated pose, size
 and shape, filtered against the observed cloud; a failed grasp is not tried again) — and ``floor``,
 the pose-free floor: a top-down grasp at the centroid of the most visible instance's cloud,
@@ -52,6 +53,7 @@ from tqdm import tqdm
 
 import simgen.envs  # noqa: F401  (registers the ids)
 from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper, centroid_topdown_action
+from selfsrpe.envs.estimator_wrapper import ORACLE_NAMES
 from selfsrpe.evaluation.errors import relative_scale_error, rotation_error_deg, translation_error_cm
 from selfsrpe.evaluation.rates import wilson_interval
 
@@ -308,7 +310,7 @@ def markdown(results: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--estimator", nargs="+", required=True,
-                   help="oracle, oracle_prior, centroid, icp, floor or a Self-SRPE checkpoint (.pt)")
+                   help="oracle, oracle_prior, oracle_prior_box, centroid, icp, floor or a Self-SRPE checkpoint (.pt)")
     p.add_argument("--recipe", nargs="+", default=["packed", "pile"], choices=sorted(RECIPE_IDS))
     p.add_argument("--rounds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
@@ -335,14 +337,14 @@ def main(argv=None) -> int:
     if args.rounds < 1:
         p.error("--rounds must be >= 1")
     for name in args.estimator:
-        if name not in ("oracle", "oracle_prior", "centroid", "icp", FLOOR) and not Path(name).exists():
-            p.error(f"--estimator {name!r}: not oracle, oracle_prior, centroid, icp, floor nor an existing "
+        if name not in (*ORACLE_NAMES, "centroid", "icp", FLOOR) and not Path(name).exists():
+            p.error(f"--estimator {name!r}: not {', '.join(ORACLE_NAMES)}, centroid, icp, floor nor an existing "
                     "checkpoint file")
     configs = {}
     for recipe, name, path in args.config:
         if recipe not in args.recipe:
             p.error(f"--config {recipe} {name} {path}: recipe {recipe!r} is not among --recipe {args.recipe}")
-        if name not in args.estimator or name in ("oracle", "oracle_prior", FLOOR):
+        if name not in args.estimator or name in (*ORACLE_NAMES, FLOOR):
             p.error(f"--config {recipe} {name} {path}: {name!r} is not an --estimator that takes settings "
                     "(icp or a checkpoint)")
         if not Path(path).is_file():

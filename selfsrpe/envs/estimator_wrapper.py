@@ -33,6 +33,10 @@ from gymnasium import spaces
 from selfsrpe.estimators.base import InstanceEstimate
 from selfsrpe.envs.observation_bridge import scene_from_observation, valid_slots
 
+#: The env oracle's names: the truth's pose with the true shape, the category prior, or the
+#: prior stretched to the true box (``EnvOracleEstimator.shape_source``).
+ORACLE_NAMES = {"oracle": "truth", "oracle_prior": "prior", "oracle_prior_box": "prior_box"}
+
 #: Points per instance of ``obs["estimate"]["shape"]`` unless configured otherwise.
 DEFAULT_SHAPE_POINTS = 1024
 
@@ -94,20 +98,21 @@ def estimates_to_slots(estimates: list[InstanceEstimate], obs: dict, max_instanc
 def resolve_estimator(estimator: Any, seed: int | None = None, config: str | Path | None = None):
     """An estimator object from ``estimator``: returned as is when it has ``estimate``; the name
     ``"oracle"`` gives ``EnvOracleEstimator`` (it reads the env's ground truth, not a dataset),
-    ``"oracle_prior"`` the same with the category prior as the shape (``shape_source="prior"``);
+    ``"oracle_prior"`` and ``"oracle_prior_box"`` the same with the category prior as the shape,
+    as it is or stretched to the true box (``EnvOracleEstimator(shape_source)``);
     any other name or path goes to ``selfsrpe.estimators.registry.make_estimator``."""
     if hasattr(estimator, "estimate"):
         return estimator
     if isinstance(estimator, (str, Path)):
-        if str(estimator) in ("oracle", "oracle_prior"):
+        if str(estimator) in ORACLE_NAMES:
             from selfsrpe.envs.oracle import EnvOracleEstimator
 
-            return EnvOracleEstimator("prior" if str(estimator) == "oracle_prior" else "truth")
+            return EnvOracleEstimator(ORACLE_NAMES[str(estimator)])
         from selfsrpe.estimators.registry import make_estimator
 
         return make_estimator(str(estimator), seed=seed, config=config)
-    raise TypeError(f"estimator {estimator!r}: accepted an object with estimate(scene, priors), 'oracle', 'oracle_prior', "
-                    "'centroid', 'icp' or a Self-SRPE checkpoint path")
+    raise TypeError(f"estimator {estimator!r}: accepted an object with estimate(scene, priors), "
+                    f"{', '.join(repr(n) for n in ORACLE_NAMES)}, 'centroid', 'icp' or a Self-SRPE checkpoint path")
 
 
 class EstimatorWrapper(gymnasium.Wrapper):

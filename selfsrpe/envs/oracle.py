@@ -9,6 +9,9 @@ the self-supervision boundary): never train on it.
 reports the category prior as the shape and its box as the size: what the shipped network plans
 on (it poses the prior), so the gap between ``oracle`` and ``oracle_prior`` is what the shape
 costs a grasp planner, and the gap between ``oracle_prior`` and the network what its pose costs.
+``shape_source="prior_box"`` (``oracle_prior_box``) stretches the prior along each NOCS axis to
+the instance's true box: what is left of the shape's cost once the box is right is the finer
+shape's (a lid's angle, a lens).
 """
 
 from __future__ import annotations
@@ -19,8 +22,9 @@ from selfsrpe.estimators.base import InstanceEstimate
 from simgen.dataset.observation_reader import SceneObservation
 
 
-#: ``EnvOracleEstimator`` shapes: the instance's own points, or its category's prior.
-SHAPE_SOURCES = ("truth", "prior")
+#: ``EnvOracleEstimator`` shapes: the instance's own points, its category's prior, or that prior
+#: stretched along each NOCS axis to the instance's true box.
+SHAPE_SOURCES = ("truth", "prior", "prior_box")
 
 
 class MissingGroundTruthError(RuntimeError):
@@ -32,7 +36,9 @@ class EnvOracleEstimator:
     ``rotation`` (n, 3, 3) NOCS -> camera, ``translation`` (n, 3) m, ``scale`` (n,) m, ``size``
     (n, 3), ``dense_points`` (n, M, 3) NOCS shape, ``instance_ids`` (n,)), matched to the observed
     instances by id. Score 1. With ``shape_source="prior"``, the shape is ``priors[category]``
-    and the size its box extents over their norm (the pose and scale stay the truth's)."""
+    and the size its box extents over their norm (the pose and scale stay the truth's); with
+    ``"prior_box"``, that prior times ``size / prior extents`` per axis, about the prior's box
+    centre moved to the true box's centre, and the true size."""
 
     name = "env-oracle"
     seed = 0
@@ -67,10 +73,16 @@ class EnvOracleEstimator:
                                    f"['instance_ids'] = {ids}")
                 j = ids.index(int(iid))
                 shape, size = truth["dense_points"][j], truth["size"][j]
-                if self.shape_source == "prior":
-                    shape = np.asarray(priors[str(category)], dtype=np.float64)
-                    extent = shape.max(axis=0) - shape.min(axis=0)
-                    size = extent / max(float(np.linalg.norm(extent)), 1e-9)
+                if self.shape_source != "truth":
+                    prior = np.asarray(priors[str(category)], dtype=np.float64)
+                    low, high = prior.min(axis=0), prior.max(axis=0)
+                    if self.shape_source == "prior":
+                        shape, size = prior, (high - low) / max(float(np.linalg.norm(high - low)), 1e-9)
+                    else:
+                        dense = np.asarray(truth["dense_points"][j], dtype=np.float64)
+                        true_low, true_high = dense.min(axis=0), dense.max(axis=0)
+                        stretch = (true_high - true_low) / np.maximum(high - low, 1e-9)
+                        shape = (prior - (low + high) / 2) * stretch + (true_low + true_high) / 2
                 estimates.append(InstanceEstimate(
                     instance_id=int(iid), category=str(category), rotation=truth["rotation"][j],
                     translation=truth["translation"][j], scale=float(truth["scale"][j]), size=size,

@@ -131,3 +131,22 @@ def test_slots_carry_the_shape_the_pose_was_fitted_to():
     np.testing.assert_array_equal(slots["shape"][0], prior)
     np.testing.assert_array_equal(slots["shape"][1], reconstruction)
     assert not slots["shape"][2].any()
+
+
+def test_oracle_prior_box_stretches_the_prior_to_the_true_box():
+    fake = FakeGraspEnv(ground_truth=True)
+    # priors that no per-axis stretch turns into the instances (the fake env's instances are its priors)
+    fake.priors = {c: p + np.stack([0.5 * p[:, 1] ** 2, np.zeros(len(p)), 0.3 * p[:, 0] ** 2], 1).astype(np.float32)
+                   for c, p in fake.priors.items()}
+    env = EstimatorWrapper(fake, "oracle_prior_box", shape_points=128)
+    obs, info = env.reset(seed=2)
+    truth = info["ground_truth"]
+    for k, estimate in enumerate(env.last_estimates):
+        j = list(truth["instance_ids"]).index(estimate.instance_id)
+        dense = np.asarray(truth["dense_points"][j])
+        np.testing.assert_allclose(estimate.shape.min(0), dense.min(0), atol=1e-6)
+        np.testing.assert_allclose(estimate.shape.max(0), dense.max(0), atol=1e-6)
+        np.testing.assert_allclose(estimate.size, truth["size"][j], atol=1e-6)
+        np.testing.assert_allclose(estimate.rotation, truth["rotation"][j], atol=1e-6)
+        assert len(estimate.shape) == len(fake.priors[estimate.category])
+        assert not np.allclose(np.sort(estimate.shape, axis=0), np.sort(dense, axis=0), atol=1e-3)
