@@ -13,7 +13,7 @@ errors that name the file and the key::
     vertical_approach: false
 
 ``scripts/grasp_benchmark.py --planner FILE`` runs every estimator with it and records it in
-``results.json``.
+``results.json``; ``--planner-for RECIPE ESTIMATOR FILE`` gives one estimator its own.
 """
 
 from __future__ import annotations
