@@ -59,7 +59,11 @@ class NetworkEstimatorConfig:
     lid turned about its hinge to the observed cloud). level_upright_deg: overrides
     ``ModelConfig.level_upright_deg`` (estimates within that many degrees of upright made exactly
     upright; 0 turns it off). fast_steps: overrides ``ModelConfig.fast_steps``
-    (the DDIM sampler's steps). Null keeps the checkpoint's value. seed: diffusion noise and point subsampling, per view.
+    (the DDIM sampler's steps). Null keeps the checkpoint's value. dense_posed_shape: report the
+    dataset's whole category prior (2048 points) as the posed shape instead of the batch's subsample
+    of it that the pose was fitted to (``ModelConfig.prior_points``, 256 for the shipped model); the
+    same surface in the same NOCS frame, so the pose holds, and the box steps and a grasp planner
+    see it densely. seed: diffusion noise and point subsampling, per view.
     """
 
     sampler: str = "fast"
@@ -78,6 +82,7 @@ class NetworkEstimatorConfig:
     lid_angle: bool | None = None
     level_upright_deg: float | None = None
     fast_steps: int | None = None
+    dense_posed_shape: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -120,10 +125,13 @@ class NetworkEstimator(PerViewEstimator):
     """Estimates from a ``SelfSRPE`` network (``sampler``: "fast" few-step DDIM, or "full" DDPM)."""
 
     def __init__(self, model: SelfSRPE, sampler: str = "fast", seed: int = 0, name: str = "self-srpe",
-                 checkpoint: str | Path | None = None):
+                 checkpoint: str | Path | None = None, dense_posed_shape: bool = False):
         if sampler not in ("fast", "full"):
             raise ValueError(f"unknown sampler {sampler!r}; accepted: fast, full")
         self.model = model.eval()
+        #: posing the prior: report the dataset's whole prior as ``posed_shape`` (the box steps and a
+        #: grasp planner then see every point of it), not the batch's ``prior_points`` subsample
+        self.dense_posed_shape = bool(dense_posed_shape)
         self.sampler, self.name, self.seed = sampler, name, int(seed)
         item_seed_sequence(self.seed)  # a bad seed fails here, not at the first view
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
@@ -143,7 +151,8 @@ class NetworkEstimator(PerViewEstimator):
                         silhouette_width: tuple[str, ...] | None = None,
                         lid_angle: bool | None = None,
                         level_upright_deg: float | None = None,
-                        fast_steps: int | None = None) -> "NetworkEstimator":
+                        fast_steps: int | None = None,
+                        dense_posed_shape: bool = False) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)
@@ -184,7 +193,8 @@ class NetworkEstimator(PerViewEstimator):
             cfg = dataclasses.replace(cfg, fast_steps=int(fast_steps))  # validated by ModelConfig
         model.config = cfg
         name = checkpoint.stem if checkpoint.name != CHECKPOINT_NAME else (checkpoint.parent.name or checkpoint.stem)
-        return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint)
+        return NetworkEstimator(model, sampler, seed, name=f"self-srpe:{name}:{sampler}", checkpoint=checkpoint,
+                                dense_posed_shape=dense_posed_shape)
 
     def configuration(self) -> dict:
         """The checkpoint (path and sha256 of its bytes), the sampler, the phase and the ModelConfig."""
@@ -192,7 +202,8 @@ class NetworkEstimator(PerViewEstimator):
         if self.checkpoint is not None:
             out = {"checkpoint": str(self.checkpoint),
                    "checkpoint_sha256": hashlib.sha256(self.checkpoint.read_bytes()).hexdigest()}
-        return {**out, "sampler": self.sampler, "phase": self.model.phase, "model": as_plain_dict(self.model.config)}
+        return {**out, "sampler": self.sampler, "phase": self.model.phase, "dense_posed_shape": self.dense_posed_shape,
+                "model": as_plain_dict(self.model.config)}
 
     def view_generators(self, scene_index: int, view_index: int) -> tuple[np.random.Generator, torch.Generator]:
         """The view's numpy Generator (subsampling) and CPU torch Generator (sampling, diffusion)."""
@@ -224,7 +235,12 @@ class NetworkEstimator(PerViewEstimator):
         dense = self._dense_shapes(result.shape, batch.priors, priors, categories)
         for i in range(k):
             shape = dense[i]
-            box_shape = shape if result.posed_shape is None else result.posed_shape[i].numpy()
+            if result.posed_shape is None:
+                box_shape = shape
+            elif self.dense_posed_shape:
+                box_shape = np.asarray(priors[categories[i]], dtype=np.float32)
+            else:
+                box_shape = result.posed_shape[i].numpy()
             extent = box_shape.max(0) - box_shape.min(0)
             size = extent / max(float(np.linalg.norm(extent)), 1e-9)
             s_i = float(scale[i])

@@ -62,6 +62,7 @@ def make_estimator(name: str, data_dir: str | Path | None = None, seed: int | No
                                                 silhouette_width=settings.silhouette_width,
                                                 lid_angle=settings.lid_angle,
                                                 level_upright_deg=settings.level_upright_deg,
-                                                fast_steps=settings.fast_steps)
+                                                fast_steps=settings.fast_steps,
+                                                dense_posed_shape=settings.dense_posed_shape)
     raise ValueError(f"unknown estimator {name!r}: accepted {', '.join(BASELINES)}, a Self-SRPE checkpoint (.pt) "
                      "or the folder of a run holding model.pt")

@@ -73,3 +73,25 @@ def test_the_seed_and_the_scene_change_the_network_draws(clean_dataset, tmp_path
                                                               torch.rand(4, generator=c_t))
     with pytest.raises(ValueError, match="seed"):
         NetworkEstimator(est.model, seed=-1)
+
+
+def test_dense_posed_shape_reports_the_whole_prior_and_keeps_the_pose(clean_dataset, tmp_path):
+    """``dense_posed_shape``: the posed shape is the dataset's whole prior, not the batch's
+    ``prior_points`` subsample the pose was fitted to; pose, scale and score stay the same."""
+    torch.manual_seed(0)
+    path = tmp_path / "run" / "model.pt"
+    save_checkpoint(SelfSRPE(TINY), path)
+    reader = ObservationReader(clean_dataset)
+    priors, scene = reader.priors(), reader.scene(reader.indices[0])
+    sparse, dense = (NetworkEstimator.from_checkpoint(path, seed=3, pose_shape="prior", table_contact=False,
+                                                      silhouette_width=(), dense_posed_shape=flag).estimate(scene, priors)
+                     for flag in (False, True))
+    assert sum(len(v) for v in dense) > 0
+    for view_sparse, view_dense in zip(sparse, dense):
+        for a, b in zip(view_sparse, view_dense):
+            assert len(a.posed_shape) == TINY.prior_points
+            np.testing.assert_array_equal(b.posed_shape, np.asarray(priors[b.category], np.float32))
+            for field in ("rotation", "translation", "scale", "score"):
+                assert np.array_equal(getattr(a, field), getattr(b, field)), field
+            extent = np.ptp(priors[b.category], axis=0)
+            np.testing.assert_allclose(b.size, extent / np.linalg.norm(extent), rtol=1e-5)
