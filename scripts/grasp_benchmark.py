@@ -9,7 +9,8 @@ In a round the policy grasps until the table is clear, two attempts in a row fai
 no feasible grasp (VGN: "no grasp detected"), or the step limit (``GraspEnvConfig.max_attempts``). Estimators: ``oracle`` (the true pose and shape: the upper
 bound), ``oracle_prior`` (the true pose and scale with the category prior as the shape, as the
 shipped network plans on: the oracle's gap to it is the shape's share of a network's gap),
-``oracle_prior_box`` (that prior stretched to the true box), ``centroid``, ``icp``, a Self-SRPE checkpoint (``.pt``) — all through
+``oracle_prior_box`` (that prior stretched to the true box), ``centroid``, ``icp``, a Self-SRPE
+checkpoint (``.pt``) — all through
 ``selfsrpe.envs.EstimatorWrapper`` and ``BestGraspPolicy`` (grasp sets from the estimated pose, size
 and shape, filtered against the observed cloud; a failed grasp is not tried again) — and ``floor``,
 the pose-free floor: a top-down grasp at the centroid of the most visible instance's cloud,
@@ -310,7 +311,8 @@ def markdown(results: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--estimator", nargs="+", required=True,
-                   help="oracle, oracle_prior, oracle_prior_box, centroid, icp, floor or a Self-SRPE checkpoint (.pt)")
+                   help="oracle, oracle_prior, oracle_prior_box, centroid, icp, floor or a Self-SRPE checkpoint "
+                        "(.pt)")
     p.add_argument("--recipe", nargs="+", default=["packed", "pile"], choices=sorted(RECIPE_IDS))
     p.add_argument("--rounds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
@@ -351,7 +353,7 @@ def main(argv=None) -> int:
             p.error(f"--config {recipe} {name} {path}: no such file")
         configs[(recipe, name)] = path
     from simgen.config import ConfigError
-    from selfsrpe.envs.planner_config import load_planner_config
+    from selfsrpe.envs.planner_config import PlannerConfig, load_planner_config
 
     if args.planner is not None and not args.planner.is_file():
         p.error(f"--planner {args.planner}: no such file")
@@ -371,6 +373,11 @@ def main(argv=None) -> int:
             estimator_planners[(recipe, name)] = (path, load_planner_config(path))
         except ConfigError as exc:
             p.error(f"--planner-for {recipe} {name}: {exc}")
+
+    def planner_of(recipe: str, name: str) -> tuple[Path | str | None, PlannerConfig]:
+        """(its file or None, its settings) of ESTIMATOR on RECIPE: ``--planner-for``, else ``--planner``."""
+        return estimator_planners.get((recipe, name), (args.planner, planner))
+
     cpus = sorted(os.sched_getaffinity(0))[: args.cores]
     os.sched_setaffinity(0, cpus)
     import torch
@@ -410,7 +417,7 @@ def main(argv=None) -> int:
                         p.error(str(exc))
                     if kept is None:
                         kept = run_round(RECIPE_IDS[recipe], estimator, name, seed, record, args.attempt_fallbacks,
-                                         estimator_planners.get((recipe, name), (None, planner))[1])
+                                         planner_of(recipe, name)[1])
                         write_round(path, settings, kept)
                     rounds.append(kept)
                     s = rounds[-1]
@@ -421,7 +428,7 @@ def main(argv=None) -> int:
                         write_gif(rounds[-1]["frames"], args.out / f"episode_{recipe}_{label}.gif")
                 results["results"][recipe][label] = summarise(rounds)
                 results["results"][recipe][label]["resumed_rounds"] = sum(bool(r.get("resumed")) for r in rounds)
-                planner_file = estimator_planners.get((recipe, name), (args.planner, planner))[0]
+                planner_file = planner_of(recipe, name)[0]
                 results["results"][recipe][label]["planner_file"] = None if planner_file is None else str(planner_file)
                 tmp = args.out / "results.json.tmp"  # written after every estimator: nothing lost on a crash
                 tmp.write_text(json.dumps(results, indent=1))
