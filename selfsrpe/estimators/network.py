@@ -238,7 +238,7 @@ class NetworkEstimator(PerViewEstimator):
             if result.posed_shape is None:
                 box_shape = shape
             elif self.dense_posed_shape:
-                box_shape = np.asarray(priors[categories[i]], dtype=np.float32)
+                box_shape = np.array(priors[categories[i]], dtype=np.float32)  # a copy: not the dataset's array
             else:
                 box_shape = result.posed_shape[i].numpy()
             extent = box_shape.max(0) - box_shape.min(0)
