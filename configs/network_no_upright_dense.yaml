@@ -1,0 +1,4 @@
+# configs/network_no_upright.yaml (piles) with the whole category prior reported as the posed
+# shape (NetworkEstimatorConfig.dense_posed_shape; docs/grasping.md).
+upright_weight: 0.0
+dense_posed_shape: true
