@@ -37,8 +37,8 @@ class EnvOracleEstimator:
     (n, 3), ``dense_points`` (n, M, 3) NOCS shape, ``instance_ids`` (n,)), matched to the observed
     instances by id. Score 1. With ``shape_source="prior"``, the shape is ``priors[category]``
     and the size its box extents over their norm (the pose and scale stay the truth's); with
-    ``"prior_box"``, that prior times ``size / prior extents`` per axis, about the prior's box
-    centre moved to the true box's centre, and the true size."""
+    ``"prior_box"``, that prior stretched per axis by the true shape's extents over the prior's,
+    about its box centre moved to the true box's centre, and the true size."""
 
     name = "env-oracle"
     seed = 0
