@@ -63,7 +63,8 @@ class NetworkEstimatorConfig:
     dataset's whole category prior (2048 points) as the posed shape instead of the batch's subsample
     of it that the pose was fitted to (``ModelConfig.prior_points``, 256 for the shipped model); the
     same surface in the same NOCS frame, so the pose holds, and the box steps and a grasp planner
-    see it densely. seed: diffusion noise and point subsampling, per view.
+    see it densely (the default since 2026-12-25; false gives the subsample, as every figure measured
+    before then had it). seed: diffusion noise and point subsampling, per view.
     """
 
     sampler: str = "fast"
@@ -82,7 +83,7 @@ class NetworkEstimatorConfig:
     lid_angle: bool | None = None
     level_upright_deg: float | None = None
     fast_steps: int | None = None
-    dense_posed_shape: bool = False
+    dense_posed_shape: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -125,7 +126,7 @@ class NetworkEstimator(PerViewEstimator):
     """Estimates from a ``SelfSRPE`` network (``sampler``: "fast" few-step DDIM, or "full" DDPM)."""
 
     def __init__(self, model: SelfSRPE, sampler: str = "fast", seed: int = 0, name: str = "self-srpe",
-                 checkpoint: str | Path | None = None, dense_posed_shape: bool = False):
+                 checkpoint: str | Path | None = None, dense_posed_shape: bool = True):
         if sampler not in ("fast", "full"):
             raise ValueError(f"unknown sampler {sampler!r}; accepted: fast, full")
         self.model = model.eval()
@@ -152,7 +153,7 @@ class NetworkEstimator(PerViewEstimator):
                         lid_angle: bool | None = None,
                         level_upright_deg: float | None = None,
                         fast_steps: int | None = None,
-                        dense_posed_shape: bool = False) -> "NetworkEstimator":
+                        dense_posed_shape: bool = True) -> "NetworkEstimator":
         """A checkpoint's network; the keyword settings (not None) replace the checkpoint's."""
         checkpoint = resolve_checkpoint(path)
         model, _ = load_checkpoint(checkpoint)

@@ -64,10 +64,10 @@ def test_polish_refits_scale_and_translation_and_keeps_the_networks_rotation(cle
     half_turns = tmp_path / "half_turns.yaml"
     half_turns.write_text("refinement_half_turn_restarts: true\n")
     assert make_estimator(str(SHIPPED), config=half_turns).model.config.refinement.half_turn_restarts
-    assert not make_estimator(str(SHIPPED)).dense_posed_shape
-    dense = tmp_path / "dense.yaml"
-    dense.write_text("dense_posed_shape: true\n")
-    assert make_estimator(str(SHIPPED), config=dense).dense_posed_shape
+    assert make_estimator(str(SHIPPED)).dense_posed_shape  # the default since 2026-12-25
+    sparse = tmp_path / "sparse.yaml"
+    sparse.write_text("dense_posed_shape: false\n")
+    assert not make_estimator(str(SHIPPED), config=sparse).dense_posed_shape
     with pytest.raises(ConfigError, match="refinement_yaw_candidates"):
         NetworkEstimatorConfig(refinement_yaw_candidates=-2)
     # the shipped model aligns its translations along the rays; a config turns that off
