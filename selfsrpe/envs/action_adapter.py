@@ -35,8 +35,9 @@ the same approach poses (the depth image shows only their near side).
 Ranking: ``quality_weight * grasp quality + estimate_weight * estimate score + topdown_weight *
 max(0, -approach_z_world) - unseen_weight * unseen fraction`` (a top-down approach has
 approach_z_world = -1; the unseen fraction, ``selfsrpe.envs.unseen_space``, is the share of the
-gripper's sweep through space the camera did not see). ``BestGraspPolicy`` drops grasps whose
-unseen fraction exceeds ``max_unseen_fraction``.
+gripper's sweep through space the camera did not see) - flip_weight * the share of the
+estimate's tied half turns on which the grasp would not hold (``selfsrpe.envs.flip_robustness``).
+``BestGraspPolicy`` drops grasps whose unseen fraction exceeds ``max_unseen_fraction``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from gymnasium import spaces
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from selfsrpe.envs.flip_robustness import flip_failures
 from selfsrpe.envs.grasp_sets import GraspSet, GraspSetConfig, even_rows, gripper_bounds, make_grasp_set
 from selfsrpe.envs.unseen_space import unseen_fractions
 from simgen import CATEGORIES
@@ -86,8 +88,17 @@ class GraspFeasibility:
     unseen_weight: float = 0.0
     max_unseen_fraction: float | None = None
     unseen_depth_margin: float = 0.01
+    #: Half-turn ties (``selfsrpe.envs.flip_robustness``): ``flip_weight`` times the share of the
+    #: estimate's half turns that fit the observed points within ``flip_tie_tolerance`` of it and on
+    #: which a grasp would not hold is taken off that grasp's ranking score (0, the default: off).
+    flip_weight: float = 0.0
+    flip_tie_tolerance: float = 0.1
 
     def __post_init__(self) -> None:
+        if self.flip_weight < 0:
+            raise ConfigError(f"flip_weight: must be >= 0, got {self.flip_weight}")
+        if not self.flip_tie_tolerance >= 0:
+            raise ConfigError(f"flip_tie_tolerance: must be >= 0, got {self.flip_tie_tolerance}")
         if self.unseen_weight < 0:
             raise ConfigError(f"unseen_weight: must be >= 0, got {self.unseen_weight}")
         if self.max_unseen_fraction is not None and not 0.0 <= self.max_unseen_fraction <= 1.0:
@@ -286,14 +297,30 @@ class GraspActionAdapter:
         return np.clip(action, low, high).astype(self.action_space.dtype)
 
     def scores(self, world_poses: np.ndarray, grasps: GraspSet, estimate_score: float,
-               unseen: np.ndarray | None = None) -> np.ndarray:
+               unseen: np.ndarray | None = None, flips: np.ndarray | None = None) -> np.ndarray:
         """(G,) ranking scores (module docstring); ``unseen``: (G,) unseen fractions
-        (``unseen_fractions``), None for none."""
+        (``unseen_fractions``), None for none; ``flips``: (G,) half-turn failure shares
+        (``flip_failures``), None for none."""
         f = self.feasibility
         topdown = np.maximum(0.0, -world_poses[:, 2, 2])
         score = (f.quality_weight * grasps.quality + f.estimate_weight * float(estimate_score)
                  + f.topdown_weight * topdown)
-        return score if unseen is None else score - f.unseen_weight * np.asarray(unseen, np.float64)
+        if unseen is not None:
+            score = score - f.unseen_weight * np.asarray(unseen, np.float64)
+        return score if flips is None else score - f.flip_weight * np.asarray(flips, np.float64)
+
+    def flip_failures(self, obs: dict, slot: int, grasps: GraspSet) -> np.ndarray:
+        """(G,) share of the slot's tied half turns on which each grasp would not hold
+        (``selfsrpe.envs.flip_robustness.flip_failures``, on ``shape_points`` of its grasp shape and
+        as many of its observed points)."""
+        estimate = obs["estimate"]
+        scale = float(estimate["scale"][slot])
+        shape = self.grasp_shape(obs, slot)
+        shape = shape[even_rows(len(shape), self.grasp_config.shape_points)] * scale
+        observed = observed_in_nocs(obs, slot, self.grasp_config.shape_points) * scale
+        category = CATEGORIES[int(np.asarray(obs["categories"])[slot])]
+        return flip_failures(shape, observed, category, grasps, self.gripper, self.feasibility.flip_tie_tolerance,
+                             self.grasp_config.min_points)
 
     def unseen_fractions(self, obs: dict, world_poses: np.ndarray, widths: np.ndarray) -> np.ndarray:
         """(G,) share of each world grasp's sweep (G, 4, 4) through space the observation's depth

@@ -177,7 +177,8 @@ class BestGraspPolicy:
             object_poses[int(slot)] = grasps.poses
             poses = adapter.world_poses(obs, int(slot), grasps)
             unseen = adapter.unseen_fractions(obs, poses, grasps.widths) if uses_unseen else None
-            scores = adapter.scores(poses, grasps, float(obs["estimate"]["score"][slot]), unseen)
+            flips = adapter.flip_failures(obs, int(slot), grasps) if adapter.feasibility.flip_weight > 0 else None
+            scores = adapter.scores(poses, grasps, float(obs["estimate"]["score"][slot]), unseen, flips)
             failed_here = (avoid_on_instance or {}).get(int(ids[slot]), ())
             for g in range(len(grasps)):
                 if self._avoided(poses[g], avoid) or self._avoided(grasps.poses[g], failed_here):
