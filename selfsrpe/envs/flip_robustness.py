@@ -31,11 +31,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from selfsrpe.envs.grasp_sets import GraspSet, between_pads, gripper_collides
+from selfsrpe.registration.lid_angle import fit_turn
 from simgen import Y_SYMMETRIC_CATEGORIES
 from simgen.envs.gripper_geometry import GripperGeometry
-
-from selfsrpe.envs.grasp_sets import GraspSet, _between_pads, gripper_collides
-from selfsrpe.registration.lid_angle import fit_turn
 
 #: The half turns about NOCS x, y and z.
 HALF_TURNS = {"x": np.diag([1.0, -1.0, -1.0]), "y": np.diag([-1.0, 1.0, -1.0]), "z": np.diag([-1.0, -1.0, 1.0])}
@@ -80,7 +79,7 @@ def holds_on(shape: np.ndarray, grasps: GraspSet, gripper: GripperGeometry, min_
     q = np.einsum("nj,gjk->gnk", shape, rotations) - np.einsum("gj,gjk->gk", positions, rotations)[:, None]
     q = q.astype(np.float32)  # (G, N, 3) the shape in each grasp's frame
     collides = gripper_collides(q, grasps.widths, gripper, margin) > 0
-    support = _between_pads(q, grasps.widths / 2, gripper).sum(axis=1)
+    support = between_pads(q, grasps.widths / 2, gripper).sum(axis=1)
     return ~collides & (support >= min_points)
 
 

@@ -227,7 +227,7 @@ def category_emphasis(category: str, rotations: np.ndarray, contact_width: np.nd
     return np.full(len(rotations), 0.5)
 
 
-def _between_pads(q: np.ndarray, half_width: np.ndarray, gripper: GripperGeometry) -> np.ndarray:
+def between_pads(q: np.ndarray, half_width: np.ndarray, gripper: GripperGeometry) -> np.ndarray:
     """(C, N) bool: grasp-frame points q (C, N, 3) in the closing region at half-openings (C,)."""
     z_low = gripper.tip_beyond_tcp - gripper.finger_length
     return ((np.abs(q[..., 0]) <= gripper.finger_width / 2) & (q[..., 2] >= z_low)
@@ -369,7 +369,7 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
     tcp = np.stack([offsets_x[o_idx], offsets_y[o_idx], tips[f_idx, o_idx, d_idx] - gripper.tip_beyond_tcp], axis=1)
     q = local[f_idx] - tcp[:, None, :].astype(np.float32)  # (C, N, 3) points in each candidate's grasp frame
 
-    between = _between_pads(q, np.full(len(q), half_open), gripper)
+    between = between_pads(q, np.full(len(q), half_open), gripper)
     low, high = _extent(q[..., 1], between)
     contact = high - low
     max_contact = gripper.max_opening - config.max_contact_clearance
@@ -392,7 +392,7 @@ def make_grasp_set(shape: np.ndarray, scale: float, category: str, gripper: Grip
         part = rest[start:start + chunk]
         q_dense = (np.einsum("nj,cjk->cnk", dense, rotations[f_idx[part]]) - tcp[part, None, :]).astype(np.float32)
         collides[part] = gripper_collides(q_dense, widths[part], gripper, config.collision_margin) > 0
-    between = _between_pads(q, widths / 2, gripper)
+    between = between_pads(q, widths / 2, gripper)
     low, high = _extent(q[..., 1], between)
     support = between.sum(axis=1)
     keep = ~collides & (support >= config.min_points) & (high - low <= max_contact)
