@@ -10,8 +10,8 @@
 - ``shape`` (K, M, 3): the NOCS-frame shape the pose was fitted to, resampled to M points
   (``resample_shape``: a fixed index pattern, no randomness): ``InstanceEstimate.posed_shape``
   when the estimator posed another shape than its reconstruction (the shipped network poses the
-  prior: the 256 points its pose was fitted to, or the whole prior with
-  ``NetworkEstimatorConfig.dense_posed_shape``), else ``InstanceEstimate.shape``, so that grasps
+  prior: the whole prior by default, or the 256 points its pose was fitted to with
+  ``NetworkEstimatorConfig.dense_posed_shape`` false), else ``InstanceEstimate.shape``, so that grasps
   planned on it agree with the pose;
 - ``score`` (K,): the estimator's confidence, clipped to [0, 1].
 
