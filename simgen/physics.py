@@ -151,6 +151,16 @@ class PhysicsWorld:
         self.client.changeDynamics(body, -1, localInertiaDiagonal=model.principal_inertia.tolist(), **self._friction())
         return body
 
+    def restore_mass(self, body: int, asset: Asset) -> None:
+        """Give a body made static (mass 0) its asset's mass and principal inertia again, at rest.
+
+        Bullet recomputes the inertia from the collision shape when the mass changes, so it is set
+        again as ``add_body`` sets it."""
+        model = self._inertial(asset)
+        self.client.changeDynamics(body, -1, mass=model.mass)
+        self.client.changeDynamics(body, -1, localInertiaDiagonal=model.principal_inertia.tolist())
+        self.client.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
+
     def mesh_pose(self, body: int, asset: Asset) -> np.ndarray:
         """Mesh-frame (NOCS-to-world) pose of a body; PyBullet reports the inertial frame."""
         pos, quat = self.client.getBasePositionAndOrientation(body)

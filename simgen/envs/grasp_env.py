@@ -27,7 +27,8 @@ above it (``(a + 1) / 2 * workspace_height``), metres; its orientation as a rota
 ``info``: ``outcome`` (``simgen.envs.grasp_world.OUTCOMES``, or ``"reset"``), ``grasped_instance``,
 ``removed``, ``knocked_off``, ``collided_with`` (on a collision: the instance id the hand touched,
 0 for the table), ``opening_after_close``, ``settle_steps`` (simulation steps the scene took to
-come to rest after the attempt), ``attempts``, ``successes``, ``objects_placed``, ``objects_removed``
+come to rest after the attempt), ``frozen_objects`` (objects static during the attempt's motions,
+``AttemptConfig.freeze_margin``), ``attempts``, ``successes``, ``objects_placed``, ``objects_removed``
 (grasped), ``objects_remaining``, ``consecutive_failures``, ``action_clipped`` and, when the
 episode is truncated, ``truncation`` (why). Ground truth goes to ``info["ground_truth"]`` only in
 an environment made with ``ground_truth=True`` (evaluation): per observed slot the NOCS ->
@@ -304,6 +305,7 @@ class GraspEnv(gymnasium.Env):
         info["opening_after_close"] = result.opening_after_close
         info["collided_with"] = result.collided_with
         info["settle_steps"] = result.settle_steps
+        info["frozen_objects"] = result.frozen
         if truncation:
             info["truncation"] = truncation
         return obs, float(success), terminated, truncation is not None, info

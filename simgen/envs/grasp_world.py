@@ -63,11 +63,21 @@ class AttemptConfig:
     min_lift_fraction: float = 0.5
     #: Steps the scene may take to come to rest after an attempt (less if it is at rest sooner).
     max_settle_steps: int = 480
+    #: Objects the attempt cannot reach are made static while the hand moves (``GraspWorld.
+    #: freeze_far_objects``): those whose bounding box lies more than ``freeze_margin`` (m) from the
+    #: box the hand sweeps, and that touch no object within it. They become dynamic again before
+    #: the settling after the attempt. None simulates every object throughout. On 114 paired
+    #: attempts of the oracle (packed and pile) 0.05 halved the env step's p95 (0.59 -> 0.31 s),
+    #: with the same successes (110) and 4 outcomes flipped, two each way (docs/grasping.md).
+    freeze_margin: float | None = 0.05
 
     def __post_init__(self) -> None:
         if self.close_stall_window < 0 or self.close_stall_tolerance < 0:
             raise ConfigError(f"attempt: close_stall_window and close_stall_tolerance must be >= 0, got "
                               f"{self.close_stall_window} and {self.close_stall_tolerance}")
+        if self.freeze_margin is not None and not (np.isfinite(self.freeze_margin) and self.freeze_margin >= 0):
+            raise ConfigError(f"attempt: freeze_margin must be None or a finite distance >= 0 (m), got "
+                              f"{self.freeze_margin}")
 
 
 @dataclasses.dataclass
@@ -82,6 +92,7 @@ class AttemptResult:
         opening_after_close: pad distance once the fingers closed, metres.
         collided_with: on a collision outcome, the instance id the hand touched, 0 for the table.
         settle_steps: simulation steps the scene took to come to rest after the attempt.
+        frozen: how many objects were static during the motions (``AttemptConfig.freeze_margin``).
         motion_s, settle_s: wall-clock seconds of the attempt's motions (pre-grasp to lift and
             check) and of the settling after it.
     """
@@ -93,6 +104,7 @@ class AttemptResult:
     opening_after_close: float = float("nan")
     collided_with: int | None = None
     settle_steps: int = 0
+    frozen: int = 0
     motion_s: float = 0.0
     settle_s: float = 0.0
 
@@ -194,7 +206,13 @@ class GraspWorld:
         pregrasp = grasp_to_world @ make_transform(translation=[0.0, 0.0, -cfg.pregrasp_distance])
         t0 = time.perf_counter()
         g.teleport(pregrasp, opening)
-        result = self._attempt(grasp_to_world, pregrasp, dt, frames)
+        frozen = ([] if cfg.freeze_margin is None
+                  else self.freeze_far_objects(self.swept_box(grasp_to_world), cfg.freeze_margin))
+        try:
+            result = self._attempt(grasp_to_world, pregrasp, dt, frames)
+        finally:
+            self.unfreeze(frozen)
+        result.frozen = len(frozen)
         g.park()
         t1 = time.perf_counter()
         result.settle_steps = self.settle()
@@ -202,6 +220,54 @@ class GraspWorld:
         result.knocked_off = self.knock_off_check()
         result.removed = ([result.grasped_instance] if result.grasped_instance else []) + result.knocked_off
         return result
+
+    def swept_box(self, grasp_to_world: np.ndarray) -> np.ndarray:
+        """(2, 3) world box (min, max corners, m) holding the hand over the whole attempt.
+
+        Call with the hand at the pre-grasp pose and opening. The hand only translates: along its z
+        to the grasp pose, then straight up by ``lift_height``, and the fingers only close, so the
+        box of its links at the pre-grasp, moved to the two other positions, bounds every pose.
+        """
+        c, body = self.client, self.gripper.body
+        lows, highs = zip(*(c.getAABB(body, link) for link in (-1, Gripper.LEFT, Gripper.RIGHT)))
+        low, high = np.min(lows, axis=0), np.max(highs, axis=0)
+        start = self.gripper.pose()[:3, 3]
+        moves = [np.zeros(3), grasp_to_world[:3, 3] - start,
+                 grasp_to_world[:3, 3] + [0.0, 0.0, self.attempt_config.lift_height] - start]
+        return np.stack([low + np.min(moves, axis=0), high + np.max(moves, axis=0)])
+
+    def freeze_far_objects(self, box: np.ndarray, margin: float) -> list[tuple[int, int]]:
+        """Make static the objects the hand in ``box`` (2, 3) cannot move; returns (instance id, body).
+
+        An object stays dynamic when its bounding box comes within ``margin`` (m) of ``box`` or
+        when it touches (a contact point as the bodies lie now) such an object, which the hand may lift
+        or push away from under it. The rest are at rest (the scene settled before the attempt) and
+        beyond the hand's reach; Bullet then skips their contacts with the table and with each
+        other, which make most of a step's cost in clutter. Static objects still collide with the
+        hand and with the moving objects, as the table does. ``unfreeze`` undoes it.
+        """
+        c = self.client
+        c.performCollisionDetection()  # contacts as the bodies lie now
+        low, high = box[0] - margin, box[1] + margin
+        near = set()
+        for iid, body in self.bodies.items():
+            a, b = (np.asarray(v) for v in c.getAABB(body))
+            if np.all(a <= high) and np.all(b >= low):
+                near.add(body)
+        reached = set(near)
+        for body in near:
+            reached.update(p[2] for p in c.getContactPoints(bodyA=body))
+        frozen = [(iid, body) for iid, body in self.bodies.items() if body not in reached]
+        for _, body in frozen:
+            c.changeDynamics(body, -1, mass=0.0)
+            c.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
+        return frozen
+
+    def unfreeze(self, frozen: list[tuple[int, int]]) -> None:
+        """Give the bodies ``freeze_far_objects`` made static their mass and inertia back, at rest."""
+        for iid, body in frozen:
+            asset = next(o.asset for o in self.objects if o.instance_id == iid)
+            self.world.restore_mass(body, asset)
 
     def _attempt(self, grasp_to_world, pregrasp, dt, frames) -> AttemptResult:
         cfg, g = self.attempt_config, self.gripper

@@ -332,6 +332,85 @@ def test_the_close_stops_once_the_pads_stall_on_the_object():
         client.disconnect()
 
 
+FROZEN = dataclasses.replace(SMALL, attempt=AttemptConfig(freeze_margin=0.05))  # the default, said here
+
+
+def test_freezing_keeps_the_hands_reach_dynamic_and_restores_the_rest(cache_dir):
+    env = GraspEnv(tiny("pile", objects__count=(4, 4)), FROZEN, cache_dir=cache_dir)
+    env.reset(seed=1)
+    world = env._world
+    c = world.client
+    bodies = dict(world.bodies)
+    dynamics = {b: c.getDynamicsInfo(b, -1) for b in bodies.values()}
+    poses = {b: c.getBasePositionAndOrientation(b) for b in bodies.values()}
+    # A box far above the table reaches nothing: every object is frozen and none moves.
+    frozen = world.freeze_far_objects(np.array([[0.0, 0.0, 5.0], [0.1, 0.1, 5.1]]), 0.05)
+    assert sorted(frozen) == sorted(bodies.items())
+    assert all(c.getDynamicsInfo(b, -1)[0] == 0.0 for b in bodies.values())
+    for _ in range(50):
+        c.stepSimulation()
+    assert all(c.getBasePositionAndOrientation(b) == poses[b] for b in bodies.values())
+    world.unfreeze(frozen)
+    for b, info in dynamics.items():  # mass, friction and principal inertia as before
+        after = c.getDynamicsInfo(b, -1)
+        assert after[0] == info[0] and after[1] == info[1]
+        np.testing.assert_allclose(after[2], info[2], rtol=1e-12)
+    # A box at one object's centre keeps it dynamic, and every object touching it, though the box
+    # is not in their bounding boxes (the hand may lift the object from under them); the rest freeze.
+    target = world.objects[0]
+    centre = np.asarray(poses[bodies[target.instance_id]][0])
+    frozen = world.freeze_far_objects(np.stack([centre, centre]), 0.0)
+    frozen_bodies = {b for _, b in frozen}
+    touching = {p[2] for p in c.getContactPoints(bodyA=bodies[target.instance_id])} & set(bodies.values())
+    beside = [b for b in touching if not np.all((np.asarray(c.getAABB(b)[0]) <= centre) & (centre <= c.getAABB(b)[1]))]
+    assert beside, "the scene should have an object touching the target away from its centre"
+    assert bodies[target.instance_id] not in frozen_bodies and not touching & frozen_bodies
+    assert frozen_bodies, "the scene should have objects away from the target"
+    dynamic = set(bodies.values()) - frozen_bodies
+    assert all((c.getDynamicsInfo(b, -1)[0] > 0) == (b in dynamic) for b in bodies.values())
+    c.resetBaseVelocity(bodies[target.instance_id], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0])
+    c.stepSimulation()
+    assert c.getBasePositionAndOrientation(bodies[target.instance_id])[0] != poses[bodies[target.instance_id]][0]
+    world.unfreeze(frozen)
+    # The swept box holds the hand at the pre-grasp, the grasp and the lifted pose.
+    grasp = make_transform(np.diag([1.0, -1.0, -1.0]), [0.05, -0.02, 0.04])
+    world.gripper.teleport(grasp @ make_transform(translation=[0.0, 0.0, -0.05]), 0.08)
+    swept = world.swept_box(grasp)
+    for z in (0.04 + 0.05, 0.04, 0.04 + world.attempt_config.lift_height):  # the TCP's heights on the way
+        assert swept[0][2] <= z <= swept[1][2]
+    assert swept[1][2] - swept[0][2] > world.attempt_config.lift_height + 0.05
+    env.close()
+
+
+def test_an_attempt_with_freezing_reports_it_and_leaves_every_object_dynamic(cache_dir):
+    recipe = tiny("tabletop", objects__categories=("bottle",), objects__count=(4, 4))
+    env = GraspEnv(recipe, FROZEN, cache_dir=cache_dir)
+    outcomes, frozen = [], []
+    for seed in range(3):
+        env.reset(seed=seed)
+        target = env._world.objects[0]
+        _, _, _, _, info = env.step(top_down_action(env, target))
+        outcomes.append(info["outcome"])
+        frozen.append(info["frozen_objects"])
+        c = env._world.client
+        assert all(c.getDynamicsInfo(b, -1)[0] > 0 for b in env._world.bodies.values())
+    assert outcomes.count("success") >= 2, outcomes
+    assert 0 < max(frozen) < 4
+    env.close()
+    unfrozen = GraspEnv(recipe, dataclasses.replace(SMALL, attempt=AttemptConfig(freeze_margin=None)),
+                        cache_dir=cache_dir)
+    unfrozen.reset(seed=int(np.argmax(frozen)))
+    _, _, _, _, info = unfrozen.step(top_down_action(unfrozen, unfrozen._world.objects[0]))
+    assert info["frozen_objects"] == 0
+    unfrozen.close()
+
+
+def test_attempt_config_rejects_a_negative_freeze_margin():
+    for bad in (-0.01, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="freeze_margin"):
+            AttemptConfig(freeze_margin=bad)
+
+
 def test_attempt_config_rejects_a_negative_stall_window():
     with pytest.raises(ConfigError, match="close_stall_window"):
         AttemptConfig(close_stall_window=-1)
