@@ -127,3 +127,24 @@ def test_resume_reuses_kept_rounds_and_refuses_other_settings(tmp_path):
     other = subprocess.run(base + ["--rounds", "1", "--resume", "--attempt-fallbacks"], capture_output=True, text=True,
                            timeout=600)
     assert other.returncode == 2 and "round_000.json" in other.stderr and "attempt_fallbacks" in other.stderr
+
+
+def test_attempt_bench_pairs_the_same_grasps_with_and_without_freezing(tmp_path):
+    out = tmp_path / "attempt.json"
+    cmd = [sys.executable, str(REPO / "scripts" / "bench_grasp_attempt.py"), "--recipe", "tabletop",
+           "--rounds", "1", "--seed", "3", "--json", str(out)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    report = json.loads(out.read_text())
+    assert json.loads(run.stdout) == report
+    s = report["recipes"]["tabletop"]
+    n = s["paired_attempts"]
+    assert n >= 1 and report["all"]["paired_attempts"] == n
+    assert s["outcome_agreement"] == (n - len(s["disagreements"])) / n
+    for side in ("full", "frozen"):
+        assert s["env_step_s"][side]["n"] == n and s["env_step_s"][side]["median"] > 0
+        assert 0 < s["attempt_motion_s"][side]["median"] <= s["env_step_s"][side]["max"]
+        assert 0 <= s["successes"][side] <= n
+    # the frozen env froze objects, never more than the table held
+    assert 0 < s["frozen_objects"]["max"] <= s["objects_on_table"]["max"]
+    assert report["settings"]["margin_m"] == 0.05
