@@ -241,8 +241,9 @@ class GraspWorld:
 
         An object stays dynamic when its bounding box comes within ``margin`` (m) of ``box`` or
         when it touches (a contact point as the bodies lie now) such an object, which the hand may lift
-        or push away from under it. The rest are at rest (the scene settled before the attempt) and
-        beyond the hand's reach; Bullet then skips their contacts with the table and with each
+        or push away from under it. The rest are at rest (the scene settled before the attempt; one
+        still moving after a settle that reached ``max_settle_steps`` is held still for the attempt)
+        and beyond the hand's reach; Bullet then skips their contacts with the table and with each
         other, which make most of a step's cost in clutter. Static objects still collide with the
         hand and with the moving objects, as the table does. ``unfreeze`` undoes it.
         """
@@ -265,9 +266,9 @@ class GraspWorld:
 
     def unfreeze(self, frozen: list[tuple[int, int]]) -> None:
         """Give the bodies ``freeze_far_objects`` made static their mass and inertia back, at rest."""
+        assets = {o.instance_id: o.asset for o in self.objects}
         for iid, body in frozen:
-            asset = next(o.asset for o in self.objects if o.instance_id == iid)
-            self.world.restore_mass(body, asset)
+            self.world.restore_mass(body, assets[iid])
 
     def _attempt(self, grasp_to_world, pregrasp, dt, frames) -> AttemptResult:
         cfg, g = self.attempt_config, self.gripper
