@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import json
 import os
 import platform
@@ -53,6 +54,7 @@ import numpy as np
 from tqdm import tqdm
 
 import simgen.envs  # noqa: F401  (registers the ids)
+from simgen.envs.grasp_env import GraspEnvConfig
 from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper, centroid_topdown_action
 from selfsrpe.envs.estimator_wrapper import ORACLE_NAMES
 from selfsrpe.evaluation.errors import relative_scale_error, rotation_error_deg, translation_error_cm
@@ -239,11 +241,12 @@ def round_path(out: Path, recipe: str, label: str, round_index: int) -> Path:
 
 def round_settings(protocol: dict, recipe: str, name: str, seed: int) -> dict:
     """What a kept round must share with this run to be reused: its reset seed, the estimator and
-    its settings file, its planner (``--planner-for``, else ``--planner``), and the fallback rule."""
+    its settings file, its planner (``--planner-for``, else ``--planner``), the fallback rule, and
+    the env's attempt settings (a round kept before ``AttemptConfig.freeze_margin`` has none)."""
     return {"reset_seed": seed, "estimator": name,
             "estimator_config": protocol["estimator_configs"].get(f"{recipe}/{name}"),
             "planner": protocol.get("estimator_planners", {}).get(f"{recipe}/{name}", protocol["planner"]),
-            "attempt_fallbacks": protocol["attempt_fallbacks"]}
+            "attempt_fallbacks": protocol["attempt_fallbacks"], "env_attempt": protocol["env_attempt"]}
 
 
 def write_round(path: Path, settings: dict, round_result: dict) -> None:
@@ -393,7 +396,8 @@ def main(argv=None) -> int:
                                                         estimator_planners.items()},
                             "estimator_planners": {f"{r}/{n}": c.to_dict() for (r, n), (_, c) in
                                                    estimator_planners.items()},
-                            "attempt_fallbacks": args.attempt_fallbacks},
+                            "attempt_fallbacks": args.attempt_fallbacks,
+                            "env_attempt": dataclasses.asdict(GraspEnvConfig().attempt)},
                "machine": {"platform": platform.platform(), "processor": platform.processor(),
                            "python": sys.version.split()[0], "torch": torch.__version__}, "results": {}}
     from selfsrpe.envs.estimator_wrapper import resolve_estimator

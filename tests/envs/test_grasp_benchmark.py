@@ -127,6 +127,13 @@ def test_resume_reuses_kept_rounds_and_refuses_other_settings(tmp_path):
     other = subprocess.run(base + ["--rounds", "1", "--resume", "--attempt-fallbacks"], capture_output=True, text=True,
                            timeout=600)
     assert other.returncode == 2 and "round_000.json" in other.stderr and "attempt_fallbacks" in other.stderr
+    # a round kept before the env recorded its attempt settings (before freezing far objects) is refused
+    assert before["settings"]["env_attempt"]["freeze_margin"] == 0.05
+    stale = json.loads(kept.read_text())
+    del stale["settings"]["env_attempt"]
+    kept.write_text(json.dumps(stale))
+    older = subprocess.run(base + ["--rounds", "1", "--resume"], capture_output=True, text=True, timeout=600)
+    assert older.returncode == 2 and "env_attempt" in older.stderr
 
 
 def test_attempt_bench_pairs_the_same_grasps_with_and_without_freezing(tmp_path):
