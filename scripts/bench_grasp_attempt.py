@@ -42,11 +42,10 @@ import gymnasium  # noqa: E402
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-import simgen.envs  # noqa: E402,F401  (registers the ids)
-from simgen.envs.grasp_env import GraspEnvConfig  # noqa: E402
+from simgen.envs import GRASP_ENV_IDS, GraspEnvConfig  # noqa: E402  (importing simgen.envs registers the ids)
 from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper  # noqa: E402
 
-ENV_IDS = {"packed": "simgen/PackedGrasp-v0", "pile": "simgen/PileGrasp-v0", "tabletop": "simgen/TabletopGrasp-v0"}
+ENV_IDS = {recipe: env_id for env_id, recipe in GRASP_ENV_IDS.items()}
 
 
 def positions(env) -> dict[int, np.ndarray]:

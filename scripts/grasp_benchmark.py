@@ -53,14 +53,14 @@ import gymnasium
 import numpy as np
 from tqdm import tqdm
 
-import simgen.envs  # noqa: F401  (registers the ids)
+import simgen.envs  # registers the ids (GRASP_ENV_IDS below)
 from simgen.envs.grasp_env import GraspEnvConfig
 from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper, centroid_topdown_action
 from selfsrpe.envs.estimator_wrapper import ORACLE_NAMES
 from selfsrpe.evaluation.errors import relative_scale_error, rotation_error_deg, translation_error_cm
 from selfsrpe.evaluation.rates import wilson_interval
 
-RECIPE_IDS = {"tabletop": "simgen/TabletopGrasp-v0", "packed": "simgen/PackedGrasp-v0", "pile": "simgen/PileGrasp-v0"}
+RECIPE_IDS = {recipe: env_id for env_id, recipe in simgen.envs.GRASP_ENV_IDS.items()}
 FLOOR = "floor"
 
 
