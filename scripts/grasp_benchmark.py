@@ -54,7 +54,6 @@ import numpy as np
 from tqdm import tqdm
 
 import simgen.envs  # registers the ids (GRASP_ENV_IDS below)
-from simgen.envs.grasp_env import GraspEnvConfig
 from selfsrpe.envs import BestGraspPolicy, EstimatorWrapper, centroid_topdown_action
 from selfsrpe.envs.estimator_wrapper import ORACLE_NAMES
 from selfsrpe.evaluation.errors import relative_scale_error, rotation_error_deg, translation_error_cm
@@ -397,7 +396,7 @@ def main(argv=None) -> int:
                             "estimator_planners": {f"{r}/{n}": c.to_dict() for (r, n), (_, c) in
                                                    estimator_planners.items()},
                             "attempt_fallbacks": args.attempt_fallbacks,
-                            "env_attempt": dataclasses.asdict(GraspEnvConfig().attempt)},
+                            "env_attempt": dataclasses.asdict(simgen.envs.GraspEnvConfig().attempt)},
                "machine": {"platform": platform.platform(), "processor": platform.processor(),
                            "python": sys.version.split()[0], "torch": torch.__version__}, "results": {}}
     from selfsrpe.envs.estimator_wrapper import resolve_estimator

@@ -67,8 +67,9 @@ class AttemptConfig:
     #: freeze_far_objects``): those whose bounding box lies more than ``freeze_margin`` (m) from the
     #: box the hand sweeps, and that touch no object within it. They become dynamic again before
     #: the settling after the attempt. None simulates every object throughout. On 114 paired
-    #: attempts of the oracle (packed and pile) 0.05 halved the env step's p95 (0.59 -> 0.31 s),
-    #: with the same successes (110) and 4 outcomes flipped, two each way (docs/grasping.md).
+    #: attempts of the oracle (packed and pile) 0.05 halved the env step's p95 (alone on one core
+    #: 0.54 -> 0.28 s), with the same successes (110) and 4 outcomes flipped, two each way
+    #: (``scripts/bench_grasp_attempt.py``, docs/grasping.md).
     freeze_margin: float | None = 0.05
 
     def __post_init__(self) -> None:
